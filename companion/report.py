@@ -27,7 +27,12 @@ within the budget, else the budget) with its bounds and its ratio to the lawnmow
 same time; on how many fields the variant's entropy at the first mark is below the lawnmower's
 (paired by seed: the same field); the classification rate and F2 at the end (means); the planning
 time per replan (median and 90th percentile over every replan of every trial); and the wall time
-per trial (median). Figures (PNG) reproduce the paper's comparisons, each for planning time free
+per trial (median). A second table pairs variants on the same fields (the planner against
+RIG-tree and lawnmower, the objectives, the optimisers): the mean difference A - B of entropy at
+each mark with its 90% t-interval and on how many fields A is lower, and the difference of
+classification rate at the first mark; an interval that excludes 0 is a difference the trials
+resolve, which overlapping bands of the two means can hide. ``trials.csv`` has one row per trial.
+Figures (PNG) reproduce the paper's comparisons, each for planning time free
 and, where present, charged: (a) the planner against RIG-tree and lawnmower, (b) information vs
 classification vs time-varying objectives (global CMA-ES), (c) no vs local vs global CMA-ES
 (classification objective). Variants missing from the campaign are skipped with a note.
@@ -62,8 +67,10 @@ __all__ = [
     "band",
     "entropy_cdf",
     "load_campaign",
+    "paired_rows",
     "summary_rows",
     "summary_table",
+    "trial_rows",
     "write_report",
 ]
 
@@ -96,12 +103,17 @@ class GroupData:
     timing: str
     seeds: tuple[int, ...]
     curves: Mapping[str, FloatArray]  # metric -> (trials, grid)
-    planning_times_s: FloatArray
+    trial_planning_s: tuple[tuple[float, ...], ...]  # per trial, every replan's planning time
     wall_times_s: FloatArray
 
     @property
     def n(self) -> int:
         return len(self.seeds)
+
+    @property
+    def planning_times_s(self) -> FloatArray:
+        """Every replan's planning time, over all trials."""
+        return np.array([t for trial in self.trial_planning_s for t in trial], dtype=float)
 
 
 @dataclass(frozen=True)
@@ -161,21 +173,21 @@ def load_campaign(directory: Path, grid_step_s: float = 1.0) -> Campaign:
     for key, records in sorted(raw.items()):
         records.sort(key=lambda r: int(r["seed"]))
         curves: dict[str, list[FloatArray]] = {m: [] for m, _ in METRICS}
-        planning: list[float] = []
+        planning: list[tuple[float, ...]] = []
         walls: list[float] = []
         for r in records:
             times = np.array([s["time_s"] for s in r["samples"]], dtype=float)
             for metric, _ in METRICS:
                 values = np.array([s[metric] for s in r["samples"]], dtype=float)
                 curves[metric].append(_resample(times, values, grid))
-            planning.extend(float(p["planning_time_s"]) for p in r.get("replans", []))
+            planning.append(tuple(float(p["planning_time_s"]) for p in r.get("replans", [])))
             walls.append(float(r.get("wall_time_s", math.nan)))
         groups[key] = GroupData(
             variant=key[0],
             timing=key[1],
             seeds=tuple(int(r["seed"]) for r in records),
             curves={m: np.vstack(v) for m, v in curves.items()},
-            planning_times_s=np.array(planning, dtype=float),
+            trial_planning_s=tuple(planning),
             wall_times_s=np.array(walls, dtype=float),
         )
     return Campaign(grid, budget, groups, tuple(notes))
@@ -257,6 +269,21 @@ COMPARISONS: tuple[Comparison, ...] = (
 )
 
 
+PAIRS: tuple[tuple[str, str], ...] = (
+    ("ipp", "rig-tree"),
+    ("ipp", "lawnmower"),
+    ("rig-tree", "lawnmower"),
+    ("ipp", "ipp-information"),
+    ("ipp", "ipp-classification"),
+    ("ipp-classification", "ipp-information"),
+    ("ipp-classification", "ipp-classification-local"),
+    ("ipp-classification", "ipp-classification-none"),
+    ("ipp-classification-local", "ipp-classification-none"),
+)
+"""The paired comparisons behind the paper's claims, (A, B): A's metric minus B's on the same
+fields."""
+
+
 def marks_for(budget_s: float) -> list[float]:
     """100, 200 and 300 s where within the budget, and the budget if it is not one of them."""
     marks = [t for t in MARKS_S if t <= budget_s + 1e-9]
@@ -331,9 +358,88 @@ def summary_rows(campaign: Campaign, kind: Band = Band.CI) -> tuple[list[str], l
 
 def summary_table(campaign: Campaign, kind: Band = Band.CI) -> str:
     """The summary as a Markdown table."""
-    header, rows = summary_rows(campaign, kind)
+    return markdown_table(*summary_rows(campaign, kind), left=2)
+
+
+def _paired(a: GroupData, b: GroupData, metric: str, i: int) -> tuple[FloatArray, int]:
+    """A's minus B's value of ``metric`` at grid index ``i`` on the fields both flew."""
+    mine = dict(zip(a.seeds, a.curves[metric][:, i], strict=True))
+    theirs = dict(zip(b.seeds, b.curves[metric][:, i], strict=True))
+    common = sorted(set(mine) & set(theirs))
+    return np.array([mine[s] - theirs[s] for s in common], dtype=float), len(common)
+
+
+def paired_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
+    """Paired differences on the same fields, one row per pair of ``PAIRS`` and timing with both
+    variants present: for entropy at each mark, the mean of A - B with its 90% t-interval and on
+    how many fields A is lower; for the classification rate at the first mark, the mean of
+    A - B with its interval. A difference whose interval excludes 0 is one the trials resolve."""
+    grid = campaign.grid_s
+    marks = marks_for(campaign.budget_s)
+    header = ["A", "B", "timing", "fields"]
+    for t in marks:
+        header += [f"entropy A - B at {t:g} s", "A lower"]
+    header += [f"class. rate A - B at {marks[0]:g} s"]
+    rows: list[list[str]] = []
+    for timing in TIMINGS:
+        for name_a, name_b in PAIRS:
+            a = campaign.groups.get((name_a, timing))
+            b = campaign.groups.get((name_b, timing))
+            if a is None or b is None:
+                continue
+            row = [name_a, name_b, timing]
+            for k, t in enumerate(marks):
+                diff, n = _paired(a, b, "entropy", _at(grid, t))
+                if k == 0:
+                    row.append(str(n))
+                if n == 0:
+                    row += ["-", "-"]
+                    continue
+                m, lo, hi = (float(x[0]) for x in band(diff[:, None], Band.CI))
+                row.append(f"{m:+.0f} [{lo:+.0f}, {hi:+.0f}]" if n > 1 else f"{m:+.0f}")
+                row.append(f"{int(np.sum(diff < 0))}/{n}")
+            diff, n = _paired(a, b, "classification_rate", _at(grid, marks[0]))
+            if n == 0:
+                row.append("-")
+            else:
+                m, lo, hi = (float(x[0]) for x in band(diff[:, None], Band.CI))
+                row.append(f"{m:+.3f} [{lo:+.3f}, {hi:+.3f}]" if n > 1 else f"{m:+.3f}")
+            rows.append(row)
+    return header, rows
+
+
+def trial_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
+    """One row per trial: its metrics at the marks and at the end, its replans and wall time,
+    for analyses of one's own without the (large) trial files."""
+    grid = campaign.grid_s
+    marks = marks_for(campaign.budget_s)
+    header = ["variant", "timing", "seed"]
+    for t in marks:
+        header += [f"entropy_{t:g}s", f"classification_rate_{t:g}s", f"f2_{t:g}s"]
+    header += ["replans", "planning_time_median_s", "wall_time_s"]
+    rows: list[list[str]] = []
+    for key in _order(campaign):
+        g = campaign.groups[key]
+        for j, seed in enumerate(g.seeds):
+            row = [g.variant, g.timing, str(seed)]
+            for t in marks:
+                i = _at(grid, t)
+                row += [f"{g.curves['entropy'][j, i]:.2f}",
+                        f"{g.curves['classification_rate'][j, i]:.4f}",
+                        f"{g.curves['f2'][j, i]:.4f}"]
+            planning = g.trial_planning_s[j]
+            row.append(str(len(planning)))
+            row.append(f"{np.median(planning):.3f}" if len(planning) else "")
+            wall = g.wall_times_s[j]
+            row.append(f"{wall:.2f}" if math.isfinite(wall) else "")
+            rows.append(row)
+    return header, rows
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]], left: int) -> str:
+    """A Markdown table, its first ``left`` columns left-aligned and the others right-aligned."""
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
-    right = [i >= 2 for i in range(len(header))]
+    right = [i >= left for i in range(len(header))]
 
     def line(cells: Sequence[str]) -> str:
         return "| " + " | ".join(
@@ -445,6 +551,7 @@ class ReportFiles:
     """What ``write_report`` wrote, and the notes on what it skipped."""
 
     table: Path
+    trials: Path
     figures: tuple[Path, ...]
     notes: tuple[str, ...]
     markdown: str
@@ -452,8 +559,9 @@ class ReportFiles:
 
 def write_report(campaign: Campaign, out: Path, kind: Band = Band.CI, cdf_bin_s: float = 100.0,
                  source: str = "") -> ReportFiles:
-    """Write ``out/summary.md`` and the comparisons' figures ``out/<comparison>-<timing>.png``
-    and ``out/<comparison>-<timing>-cdf.png``."""
+    """Write ``out/summary.md`` (the summary and paired tables), ``out/trials.csv`` (one row per
+    trial) and the comparisons' figures ``out/<comparison>-<timing>.png`` and
+    ``out/<comparison>-<timing>-cdf.png``."""
     if not (math.isfinite(cdf_bin_s) and cdf_bin_s > 0):
         raise ReportError(f"the CDF bin must be > 0 seconds, got {cdf_bin_s}")
     out.mkdir(parents=True, exist_ok=True)
@@ -473,6 +581,9 @@ def write_report(campaign: Campaign, out: Path, kind: Band = Band.CI, cdf_bin_s:
             figures.append(plot_metrics(out / f"{stem}.png", campaign, present, title, kind))
             figures.append(plot_cdf(out / f"{stem}-cdf.png", campaign, present, title, cdf_bin_s))
     table = summary_table(campaign, kind)
+    paired_header, paired = paired_rows(campaign)
+    csv_path = out / "trials.csv"
+    _write_csv(csv_path, *trial_rows(campaign))
     trials = sorted({s for g in campaign.groups.values() for s in g.seeds})
     lines = [
         "# Campaign summary",
@@ -487,6 +598,16 @@ def write_report(campaign: Campaign, out: Path, kind: Band = Band.CI, cdf_bin_s:
         table,
         "",
     ]
+    if paired:
+        lines += [
+            "Paired differences on the same fields, A - B: the mean [90% t-interval of the mean "
+            "difference], and on how many fields A's entropy is lower. An interval that excludes "
+            "0 is a difference the trials resolve.",
+            "",
+            markdown_table(paired_header, paired, left=3),
+            "",
+        ]
+    lines += [f"Per-trial metrics: `{csv_path.name}`.", ""]
     if notes:
         lines += ["Notes:", "", *(f"- {n}" for n in notes), ""]
     if figures:
@@ -494,7 +615,16 @@ def write_report(campaign: Campaign, out: Path, kind: Band = Band.CI, cdf_bin_s:
     markdown = "\n".join(lines)
     table_path = out / "summary.md"
     table_path.write_text(markdown, encoding="utf-8")
-    return ReportFiles(table_path, tuple(figures), tuple(notes), markdown)
+    return ReportFiles(table_path, csv_path, tuple(figures), tuple(notes), markdown)
+
+
+def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[str]]) -> None:
+    import csv
+
+    with path.open("w", encoding="utf-8", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        writer.writerows(rows)
 
 
 # --- the command -----------------------------------------------------------------------------
@@ -515,7 +645,8 @@ def add_parser(subparsers: Any) -> None:
         "report",
         help="figures and summary table of a 'weedscout bench' campaign",
         description="Read DIR/<variant>/<free|charged>/trial-<seed>.json, print the summary "
-        "table and write OUT/summary.md and the paper's comparison figures as PNG.",
+        "and paired tables and write OUT/summary.md, OUT/trials.csv (one row per trial) and the "
+        "paper's comparison figures as PNG.",
     )
     p.add_argument("dir", type=Path, metavar="DIR", help="campaign directory of weedscout bench")
     p.add_argument("--out", type=Path, help="where the table and figures go (default DIR/report)")
@@ -539,6 +670,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     print(files.markdown)
     print(f"table: {files.table}")
+    print(f"per-trial metrics: {files.trials}")
     for f in files.figures:
         print(f"figure: {f}")
     return 0

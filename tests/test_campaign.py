@@ -259,3 +259,60 @@ def test_table_marks_and_time_bins() -> None:
     assert marks_for(60.0) == [60.0]
     assert cdf_bins(300.0, 100.0)[:2] == [(0.0, 100.0), (100.0, 200.0)]
     assert len(cdf_bins(305.0, 100.0)) == 3 and cdf_bins(305.0, 100.0)[-1][1] > 305.0
+
+
+def _write_record(root: Path, variant: str, seed: int, entropy: float, rate: float,
+                  planning: tuple[float, ...] = (1.0,)) -> None:
+    record = {
+        "variant": variant, "timing": "free", "seed": seed, "wall_time_s": 2.0,
+        "config": {"simulation": {"budget_s": 300.0}},
+        "samples": [{"time_s": 0.0, "entropy": 1000.0, "classification_rate": 0.0, "f2": 0.0},
+                    {"time_s": 50.0, "entropy": entropy, "classification_rate": rate, "f2": 0.9}],
+        "replans": [{"planning_time_s": p} for p in planning],
+    }
+    path = root / variant / "free" / f"trial-{seed}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record))
+
+
+def test_paired_differences_are_taken_on_the_same_fields(tmp_path: Path) -> None:
+    from scipy import stats
+
+    from companion.report import paired_rows
+
+    for seed, (mine, theirs) in enumerate(((100.0, 300.0), (200.0, 250.0), (400.0, 350.0))):
+        _write_record(tmp_path, "ipp", seed, mine, 0.5)
+        _write_record(tmp_path, "rig-tree", seed, theirs, 0.2)
+    _write_record(tmp_path, "rig-tree", 7, 5.0, 0.2)  # a field only one of them flew
+    header, rows = paired_rows(load_campaign(tmp_path))
+    assert header[:4] == ["A", "B", "timing", "fields"] and "entropy A - B at 100 s" in header
+    assert len(rows) == 1  # no lawnmower or other variant: only this pair
+    row = dict(zip(header, rows[0], strict=True))
+    diffs = np.array([-200.0, -50.0, 50.0])
+    half = stats.t.ppf(0.95, 2) * diffs.std(ddof=1) / np.sqrt(3)
+    assert (row["A"], row["B"], row["fields"]) == ("ipp", "rig-tree", "3")
+    mean = diffs.mean()
+    expected = f"{mean:+.0f} [{mean - half:+.0f}, {mean + half:+.0f}]"
+    assert row["entropy A - B at 100 s"] == expected
+    assert rows[0][5] == "2/3"  # A lower on two of the three shared fields
+    assert row["class. rate A - B at 100 s"].startswith("+0.300 [+0.300, +0.300]")
+
+
+def test_report_writes_one_csv_row_per_trial(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    import csv
+
+    _write_record(tmp_path, "ipp", 0, 120.0, 0.5, planning=(1.0, 3.0))
+    _write_record(tmp_path, "ipp", 1, 80.0, 0.6, planning=())
+    _write_record(tmp_path, "lawnmower", 0, 900.0, 0.1)
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "report")]) == 0
+    assert "per-trial metrics:" in capsys.readouterr().out
+    with (tmp_path / "report" / "trials.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["variant"], r["seed"]) for r in rows] == [("ipp", "0"), ("ipp", "1"),
+                                                        ("lawnmower", "0")]
+    assert rows[0]["entropy_100s"] == "120.00" and rows[0]["classification_rate_300s"] == "0.5000"
+    assert rows[0]["replans"] == "2" and rows[0]["planning_time_median_s"] == "2.000"
+    assert rows[1]["replans"] == "0" and rows[1]["planning_time_median_s"] == ""
+    summary = (tmp_path / "report" / "summary.md").read_text()
+    assert "| ipp " in summary and "Paired differences" in summary and "trials.csv" in summary
