@@ -80,6 +80,7 @@ METRICS: tuple[tuple[str, str], ...] = (
     ("classification_rate", "classification rate"),
     ("f2", "F2 score (classified cells)"),
 )
+ALTITUDE = "altitude_m"  # of each measurement; kept on the grid beside the metrics, not plotted
 MARKS_S = (100.0, 200.0, 300.0)
 TIMINGS = ("free", "charged")
 
@@ -102,7 +103,7 @@ class GroupData:
     variant: str
     timing: str
     seeds: tuple[int, ...]
-    curves: Mapping[str, FloatArray]  # metric -> (trials, grid)
+    curves: Mapping[str, FloatArray]  # metric (and ALTITUDE) -> (trials, grid)
     trial_planning_s: tuple[tuple[float, ...], ...]  # per trial, every replan's planning time
     wall_times_s: FloatArray
 
@@ -172,7 +173,7 @@ def load_campaign(directory: Path, grid_step_s: float = 1.0) -> Campaign:
     groups: dict[tuple[str, str], GroupData] = {}
     for key, records in sorted(raw.items()):
         records.sort(key=lambda r: int(r["seed"]))
-        curves: dict[str, list[FloatArray]] = {m: [] for m, _ in METRICS}
+        curves: dict[str, list[FloatArray]] = {m: [] for m in (*(m for m, _ in METRICS), ALTITUDE)}
         planning: list[tuple[float, ...]] = []
         walls: list[float] = []
         for r in records:
@@ -180,6 +181,8 @@ def load_campaign(directory: Path, grid_step_s: float = 1.0) -> Campaign:
             for metric, _ in METRICS:
                 values = np.array([s[metric] for s in r["samples"]], dtype=float)
                 curves[metric].append(_resample(times, values, grid))
+            altitudes = np.array([s.get(ALTITUDE, math.nan) for s in r["samples"]], dtype=float)
+            curves[ALTITUDE].append(_resample(times, altitudes, grid))
             planning.append(tuple(float(p["planning_time_s"]) for p in r.get("replans", [])))
             walls.append(float(r.get("wall_time_s", math.nan)))
         groups[key] = GroupData(
@@ -409,14 +412,17 @@ def paired_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
 
 
 def trial_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
-    """One row per trial: its metrics at the marks and at the end, its replans and wall time,
-    for analyses of one's own without the (large) trial files."""
+    """One row per trial: its metrics at the marks, the mean altitude of its measurements up to
+    the first mark (held between measurements, on the grid after 0 s), its replans and wall
+    time, for analyses of one's own without the (large) trial files."""
     grid = campaign.grid_s
     marks = marks_for(campaign.budget_s)
     header = ["variant", "timing", "seed"]
     for t in marks:
         header += [f"entropy_{t:g}s", f"classification_rate_{t:g}s", f"f2_{t:g}s"]
-    header += ["replans", "planning_time_median_s", "wall_time_s"]
+    first = _at(grid, marks[0])
+    header += [f"mean_altitude_m_to_{marks[0]:g}s", "replans", "planning_time_median_s",
+               "wall_time_s"]
     rows: list[list[str]] = []
     for key in _order(campaign):
         g = campaign.groups[key]
@@ -427,6 +433,9 @@ def trial_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
                 row += [f"{g.curves['entropy'][j, i]:.2f}",
                         f"{g.curves['classification_rate'][j, i]:.4f}",
                         f"{g.curves['f2'][j, i]:.4f}"]
+            held = g.curves[ALTITUDE][j, 1 : first + 1]
+            held = held[np.isfinite(held)]
+            row.append(f"{held.mean():.2f}" if held.size else "")
             planning = g.trial_planning_s[j]
             row.append(str(len(planning)))
             row.append(f"{np.median(planning):.3f}" if len(planning) else "")

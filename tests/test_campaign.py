@@ -266,8 +266,10 @@ def _write_record(root: Path, variant: str, seed: int, entropy: float, rate: flo
     record = {
         "variant": variant, "timing": "free", "seed": seed, "wall_time_s": 2.0,
         "config": {"simulation": {"budget_s": 300.0}},
-        "samples": [{"time_s": 0.0, "entropy": 1000.0, "classification_rate": 0.0, "f2": 0.0},
-                    {"time_s": 50.0, "entropy": entropy, "classification_rate": rate, "f2": 0.9}],
+        "samples": [{"time_s": 0.0, "entropy": 1000.0, "classification_rate": 0.0, "f2": 0.0,
+                     "altitude_m": 40.0},
+                    {"time_s": 50.0, "entropy": entropy, "classification_rate": rate, "f2": 0.9,
+                     "altitude_m": 10.0}],
         "replans": [{"planning_time_s": p} for p in planning],
     }
     path = root / variant / "free" / f"trial-{seed}.json"
@@ -312,6 +314,8 @@ def test_report_writes_one_csv_row_per_trial(tmp_path: Path,
     assert [(r["variant"], r["seed"]) for r in rows] == [("ipp", "0"), ("ipp", "1"),
                                                         ("lawnmower", "0")]
     assert rows[0]["entropy_100s"] == "120.00" and rows[0]["classification_rate_300s"] == "0.5000"
+    # held: 40 m over (0, 50) s, 10 m over [50, 100] s on the 1 s grid
+    assert rows[0]["mean_altitude_m_to_100s"] == f"{(49 * 40.0 + 51 * 10.0) / 100:.2f}"
     assert rows[0]["replans"] == "2" and rows[0]["planning_time_median_s"] == "2.000"
     assert rows[1]["replans"] == "0" and rows[1]["planning_time_median_s"] == ""
     summary = (tmp_path / "report" / "summary.md").read_text()
