@@ -24,19 +24,8 @@ from sitl.autopilot import (
     MockAutopilot,
     free_udp_port,
 )
+from tests.fast_telemetry import FAST_RATES_HZ
 
-#: Faster telemetry than PX4's defaults, so that state changes reach MAVSDK sooner.
-FAST_RATES_HZ: Mapping[str, float] = {
-    "HEARTBEAT": 10.0,
-    "SYS_STATUS": 5.0,
-    "GPS_RAW_INT": 5.0,
-    "EXTENDED_SYS_STATE": 5.0,
-    "HOME_POSITION": 1.0,
-    "BATTERY_STATUS": 5.0,
-    "GLOBAL_POSITION_INT": 20.0,
-    "LOCAL_POSITION_NED": 20.0,
-    "ATTITUDE": 20.0,
-}
 #: Parameters that keep a flight short: quick climb and landing, explicit disarming.
 FLIGHT_PARAMS: Mapping[str, float] = {
     "MPC_TKO_SPEED": 2.5,

@@ -27,21 +27,12 @@ from sitl.autopilot import (
     MockAutopilot,
     free_udp_port,
 )
+from tests.fast_telemetry import FAST_RATES_HZ
 
 T = TypeVar("T")
 
-#: Faster than PX4's defaults so that MAVSDK sees changes sooner; flight parameters that keep
-#: each scenario short (low takeoff, quicker landing, short failsafe delays).
-FAST_RATES = {
-    "HEARTBEAT": 10.0,
-    "SYS_STATUS": 5.0,
-    "GPS_RAW_INT": 5.0,
-    "EXTENDED_SYS_STATE": 5.0,
-    "HOME_POSITION": 1.0,
-    "BATTERY_STATUS": 5.0,
-    "GLOBAL_POSITION_INT": 20.0,
-    "LOCAL_POSITION_NED": 20.0,
-}
+#: Flight parameters that keep each scenario short (low takeoff, quicker landing, short
+#: failsafe delays).
 TEST_PARAMS: Mapping[str, float] = {
     "MIS_TAKEOFF_ALT": 3.0,
     "MPC_TKO_SPEED": 2.5,
@@ -60,9 +51,9 @@ def mock_config(
     params: Mapping[str, float] | None = None,
     faults: FaultConfig | None = None,
 ) -> AutopilotConfig:
-    links = [LinkConfig.with_rates("api", f"udpout:127.0.0.1:{api_port}", **FAST_RATES)]
+    links = [LinkConfig.with_rates("api", f"udpout:127.0.0.1:{api_port}", **FAST_RATES_HZ)]
     if gcs_port is not None:
-        links.append(LinkConfig.with_rates("gcs", f"udpout:127.0.0.1:{gcs_port}", **FAST_RATES))
+        links.append(LinkConfig.with_rates("gcs", f"udpout:127.0.0.1:{gcs_port}", **FAST_RATES_HZ))
     merged = dict(TEST_PARAMS)
     merged.update(params or {})
     return AutopilotConfig(links=tuple(links), params=merged, faults=faults or FaultConfig())

@@ -24,7 +24,8 @@ from sitl.autopilot import (
     MockAutopilot,
     free_udp_port,
 )
-from tests.sitl.conftest import FAST_RATES, TEST_PARAMS
+from tests.fast_telemetry import FAST_RATES_HZ
+from tests.sitl.conftest import TEST_PARAMS
 
 GCS_SYSID = 255
 
@@ -52,8 +53,8 @@ def gcs() -> Any:
     api_port = free_udp_port()
     config = AutopilotConfig(
         links=(
-            LinkConfig.with_rates("api", f"udpout:127.0.0.1:{api_port}", **FAST_RATES),
-            LinkConfig.with_rates("gcs", f"udpout:127.0.0.1:{gcs_port}", **FAST_RATES),
+            LinkConfig.with_rates("api", f"udpout:127.0.0.1:{api_port}", **FAST_RATES_HZ),
+            LinkConfig.with_rates("gcs", f"udpout:127.0.0.1:{gcs_port}", **FAST_RATES_HZ),
         ),
         params=dict(TEST_PARAMS),
     )
@@ -150,7 +151,7 @@ def test_parameter_protocol_list_and_set(gcs: Any) -> None:
 
 def test_malformed_and_unexpected_traffic_is_counted_not_fatal() -> None:
     autopilot = MockAutopilot(
-        AutopilotConfig(links=(LinkConfig.with_rates("api", "udpin:127.0.0.1:0", **FAST_RATES),))
+        AutopilotConfig(links=(LinkConfig.with_rates("api", "udpin:127.0.0.1:0", **FAST_RATES_HZ),))
     )
     autopilot.start()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
