@@ -22,17 +22,18 @@ Statistics over trials, per grid time:
   rises at lower entropy (faster-rising, in the paper's words) means quicker reduction of map
   uncertainty.
 
-The summary table has, per variant and timing: the mean entropy at 100, 200 and 300 s (those
-within the budget, else the budget) with its bounds and its ratio to the lawnmower's mean at the
-same time; on how many fields the variant's entropy at the first mark is below the lawnmower's
-(paired by seed: the same field); the classification rate and F2 at the end (means); the planning
-time per replan (median and 90th percentile over every replan of every trial); and the wall time
-per trial (median). A second table pairs variants on the same fields (the planner against
-RIG-tree and lawnmower, the objectives, the optimisers): the mean difference A - B of entropy at
-each mark with its 90% t-interval and on how many fields A is lower, and the difference of
-classification rate at the first mark; an interval that excludes 0 is a difference the trials
-resolve, which overlapping bands of the two means can hide. ``trials.csv`` has one row per trial.
-Figures (PNG) reproduce the paper's comparisons, each for planning time free
+The summary table has, per variant and timing: the mean entropy at 100, 200 and 300 s (those within
+the budget, else the budget) and over the whole mission (the area under the curve over the budget,
+which the phase of the replans at one time cannot sway) with its bounds and its ratio to the
+lawnmower's mean at the same time; on how many fields the variant's entropy at the first mark is
+below the lawnmower's (paired by seed: the same field); the classification rate and F2 at the end
+(means); the planning time per replan (median and 90th percentile over every replan of every
+trial); and the wall time per trial (median). A second table pairs variants on the same fields (the
+planner against RIG-tree and lawnmower, the objectives, the optimisers): the mean difference A - B
+of entropy at each mark and over the mission with its 90% t-interval and on how many fields A is
+lower, and the difference of classification rate at the first mark; an interval that excludes 0 is
+a difference the trials resolve, which overlapping bands of the two means can hide. ``trials.csv``
+has one row per trial. Figures (PNG) reproduce the paper's comparisons, each for planning time free
 and, where present, charged: (a) the planner against RIG-tree and lawnmower, (b) information vs
 classification vs time-varying objectives (global CMA-ES), (c) no vs local vs global CMA-ES
 (classification objective). Variants missing from the campaign are skipped with a note.
@@ -44,7 +45,7 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -314,11 +315,11 @@ def _order(campaign: Campaign) -> list[tuple[str, str]]:
 
 def summary_rows(campaign: Campaign, kind: Band = Band.CI) -> tuple[list[str], list[list[str]]]:
     """The summary table's header and rows (strings), one row per variant and timing."""
-    grid = campaign.grid_s
     marks = marks_for(campaign.budget_s)
+    points = _entropy_points(campaign)
     header = ["variant", "timing", "trials"]
-    for t in marks:
-        header += [f"entropy {t:g} s", "/ lawnmower"]
+    for label, _ in points:
+        header += [f"entropy {label}", "/ lawnmower"]
     header += [f"< lawnmower at {marks[0]:g} s", "class. rate (end)", "F2 (end)",
                "plan time / replan median", "p90", "wall / trial"]
     rows: list[list[str]] = []
@@ -326,26 +327,17 @@ def summary_rows(campaign: Campaign, kind: Band = Band.CI) -> tuple[list[str], l
         g = campaign.groups[key]
         lm = _lawnmower_for(campaign, g.timing)
         row = [g.variant, g.timing, str(g.n)]
-        for t in marks:
-            i = _at(grid, t)
-            values = g.curves["entropy"][:, i]
-            m, low, high = band(values[:, None], kind)
+        for _, values_of in points:
+            m, low, high = band(values_of(g)[:, None], kind)
             mean, (lo, hi) = float(m[0]), (float(b[0]) for b in _clip("entropy", low, high))
             row.append(f"{mean:.0f} [{lo:.0f}, {hi:.0f}]" if g.n > 1 else f"{mean:.0f}")
             if lm is None:
                 row.append("-")
             else:
-                lm_mean = float(lm.curves["entropy"][:, i].mean())
+                lm_mean = float(values_of(lm).mean())
                 row.append(f"{mean / lm_mean:.2f}" if lm_mean > 0 else "-")
-        if lm is None:
-            row.append("-")
-        else:
-            i = _at(grid, marks[0])
-            mine = dict(zip(g.seeds, g.curves["entropy"][:, i], strict=True))
-            theirs = dict(zip(lm.seeds, lm.curves["entropy"][:, i], strict=True))
-            common = sorted(set(mine) & set(theirs))
-            below = sum(mine[s] < theirs[s] for s in common)
-            row.append(f"{below}/{len(common)}" if common else "-")
+        diff = _paired(g, lm, points[0][1]) if lm is not None else np.array([])
+        row.append(f"{int(np.sum(diff < 0))}/{diff.size}" if diff.size else "-")
         row.append(f"{g.curves['classification_rate'][:, -1].mean():.3f}")
         row.append(f"{g.curves['f2'][:, -1].mean():.3f}")
         if g.planning_times_s.size:
@@ -364,25 +356,54 @@ def summary_table(campaign: Campaign, kind: Band = Band.CI) -> str:
     return markdown_table(*summary_rows(campaign, kind), left=2)
 
 
-def _paired(a: GroupData, b: GroupData, metric: str, i: int) -> tuple[FloatArray, int]:
-    """A's minus B's value of ``metric`` at grid index ``i`` on the fields both flew."""
-    mine = dict(zip(a.seeds, a.curves[metric][:, i], strict=True))
-    theirs = dict(zip(b.seeds, b.curves[metric][:, i], strict=True))
-    common = sorted(set(mine) & set(theirs))
-    return np.array([mine[s] - theirs[s] for s in common], dtype=float), len(common)
+PerTrial = Callable[[GroupData], FloatArray]
+
+
+def _entropy_points(campaign: Campaign) -> list[tuple[str, PerTrial]]:
+    """Where the tables compare entropy: at each mark, and its mean over the whole mission (the
+    area under the curve over the budget), which no single time's phase of the replans sways."""
+    grid = campaign.grid_s
+
+    def at(i: int) -> PerTrial:
+        return lambda g: g.curves["entropy"][:, i]
+
+    points: list[tuple[str, PerTrial]] = [
+        (f"{t:g} s", at(_at(grid, t)))
+        for t in marks_for(campaign.budget_s)
+    ]
+    points.append(("mission mean", lambda g: g.curves["entropy"].mean(axis=1)))
+    return points
+
+
+def _paired(a: GroupData, b: GroupData, values_of: PerTrial) -> FloatArray:
+    """A's minus B's per-trial values on the fields both flew, in seed order."""
+    mine = dict(zip(a.seeds, values_of(a), strict=True))
+    theirs = dict(zip(b.seeds, values_of(b), strict=True))
+    return np.array([mine[s] - theirs[s] for s in sorted(set(mine) & set(theirs))], dtype=float)
+
+
+def _difference(diff: FloatArray, digits: int) -> str:
+    if diff.size == 0:
+        return "-"
+    m, lo, hi = (float(x[0]) for x in band(diff[:, None], Band.CI))
+    return (f"{m:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]" if diff.size > 1
+            else f"{m:+.{digits}f}")
 
 
 def paired_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
     """Paired differences on the same fields, one row per pair of ``PAIRS`` and timing with both
-    variants present: for entropy at each mark, the mean of A - B with its 90% t-interval and on
-    how many fields A is lower; for the classification rate at the first mark, the mean of
-    A - B with its interval. A difference whose interval excludes 0 is one the trials resolve."""
+    variants present: for entropy at each mark and its mission mean, the mean of A - B with its
+    90% t-interval and on how many fields A is lower; for the classification rate at the first
+    mark, the mean of A - B with its interval. A difference whose interval excludes 0 is one the
+    trials resolve."""
     grid = campaign.grid_s
-    marks = marks_for(campaign.budget_s)
+    first = marks_for(campaign.budget_s)[0]
+    points = _entropy_points(campaign)
     header = ["A", "B", "timing", "fields"]
-    for t in marks:
-        header += [f"entropy A - B at {t:g} s", "A lower"]
-    header += [f"class. rate A - B at {marks[0]:g} s"]
+    for label, _ in points:
+        header += [f"entropy A - B {'' if label == 'mission mean' else 'at '}{label}", "A lower"]
+    header += [f"class. rate A - B at {first:g} s"]
+    rate = _at(grid, first)
     rows: list[list[str]] = []
     for timing in TIMINGS:
         for name_a, name_b in PAIRS:
@@ -390,39 +411,29 @@ def paired_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
             b = campaign.groups.get((name_b, timing))
             if a is None or b is None:
                 continue
-            row = [name_a, name_b, timing]
-            for k, t in enumerate(marks):
-                diff, n = _paired(a, b, "entropy", _at(grid, t))
-                if k == 0:
-                    row.append(str(n))
-                if n == 0:
-                    row += ["-", "-"]
-                    continue
-                m, lo, hi = (float(x[0]) for x in band(diff[:, None], Band.CI))
-                row.append(f"{m:+.0f} [{lo:+.0f}, {hi:+.0f}]" if n > 1 else f"{m:+.0f}")
-                row.append(f"{int(np.sum(diff < 0))}/{n}")
-            diff, n = _paired(a, b, "classification_rate", _at(grid, marks[0]))
-            if n == 0:
-                row.append("-")
-            else:
-                m, lo, hi = (float(x[0]) for x in band(diff[:, None], Band.CI))
-                row.append(f"{m:+.3f} [{lo:+.3f}, {hi:+.3f}]" if n > 1 else f"{m:+.3f}")
+            n = len(set(a.seeds) & set(b.seeds))
+            row = [name_a, name_b, timing, str(n)]
+            for _, values_of in points:
+                diff = _paired(a, b, values_of)
+                row += [_difference(diff, 0), f"{int(np.sum(diff < 0))}/{n}" if n else "-"]
+            row.append(_difference(
+                _paired(a, b, lambda g: g.curves["classification_rate"][:, rate]), 3))
             rows.append(row)
     return header, rows
 
 
 def trial_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
-    """One row per trial: its metrics at the marks, the mean altitude of its measurements up to
-    the first mark (held between measurements, on the grid after 0 s), its replans and wall
-    time, for analyses of one's own without the (large) trial files."""
+    """One row per trial: its metrics at the marks, its mission-mean entropy, the mean altitude
+    of its measurements up to the first mark (held between measurements, on the grid after 0 s),
+    its replans and wall time, for analyses of one's own without the (large) trial files."""
     grid = campaign.grid_s
     marks = marks_for(campaign.budget_s)
     header = ["variant", "timing", "seed"]
     for t in marks:
         header += [f"entropy_{t:g}s", f"classification_rate_{t:g}s", f"f2_{t:g}s"]
     first = _at(grid, marks[0])
-    header += [f"mean_altitude_m_to_{marks[0]:g}s", "replans", "planning_time_median_s",
-               "wall_time_s"]
+    header += ["entropy_mission_mean", f"mean_altitude_m_to_{marks[0]:g}s", "replans",
+               "planning_time_median_s", "wall_time_s"]
     rows: list[list[str]] = []
     for key in _order(campaign):
         g = campaign.groups[key]
@@ -433,6 +444,7 @@ def trial_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
                 row += [f"{g.curves['entropy'][j, i]:.2f}",
                         f"{g.curves['classification_rate'][j, i]:.4f}",
                         f"{g.curves['f2'][j, i]:.4f}"]
+            row.append(f"{g.curves['entropy'][j].mean():.2f}")
             held = g.curves[ALTITUDE][j, 1 : first + 1]
             held = held[np.isfinite(held)]
             row.append(f"{held.mean():.2f}" if held.size else "")

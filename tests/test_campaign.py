@@ -297,6 +297,9 @@ def test_paired_differences_are_taken_on_the_same_fields(tmp_path: Path) -> None
     expected = f"{mean:+.0f} [{mean - half:+.0f}, {mean + half:+.0f}]"
     assert row["entropy A - B at 100 s"] == expected
     assert rows[0][5] == "2/3"  # A lower on two of the three shared fields
+    # on the 1 s grid of 0..300 s both hold 1000 nats before 50 s and their final value after
+    mission = 251 * (np.array([100.0, 200.0, 400.0]) - [300.0, 250.0, 350.0]) / 301
+    assert row["entropy A - B mission mean"].startswith(f"{mission.mean():+.0f} [")
     assert row["class. rate A - B at 100 s"].startswith("+0.300 [+0.300, +0.300]")
 
 
@@ -314,6 +317,7 @@ def test_report_writes_one_csv_row_per_trial(tmp_path: Path,
     assert [(r["variant"], r["seed"]) for r in rows] == [("ipp", "0"), ("ipp", "1"),
                                                         ("lawnmower", "0")]
     assert rows[0]["entropy_100s"] == "120.00" and rows[0]["classification_rate_300s"] == "0.5000"
+    assert rows[0]["entropy_mission_mean"] == f"{(50 * 1000.0 + 251 * 120.0) / 301:.2f}"
     # held: 40 m over (0, 50) s, 10 m over [50, 100] s on the 1 s grid
     assert rows[0]["mean_altitude_m_to_100s"] == f"{(49 * 40.0 + 51 * 10.0) / 100:.2f}"
     assert rows[0]["replans"] == "2" and rows[0]["planning_time_median_s"] == "2.000"
