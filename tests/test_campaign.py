@@ -28,6 +28,7 @@ from companion.config import load_mission_config
 from companion.report import Band, band, cdf_bins, entropy_cdf, load_campaign, marks_for
 from mission.experiment import PlannerKind
 
+ROOT = Path(__file__).resolve().parents[1]
 SMALL = """\
 [planner.cma]
 population = 6
@@ -143,6 +144,14 @@ def test_three_trial_campaign_and_report_end_to_end(tmp_path: Path, small_config
         for timing in ("free", "charged"):
             for suffix in ("", "-cdf"):
                 assert (report / f"{name}-{timing}{suffix}.png").stat().st_size > 5_000
+
+    # the prediction check reads the same trial files: one line per variant and timing
+    done = subprocess.run([sys.executable, str(ROOT / "bench" / "prediction_check.py"), str(out)],
+                          capture_output=True, text=True, check=True, timeout=120)
+    for key in ("ipp/free", "ipp/charged", "ipp-classification/free"):
+        line = next(ln for ln in done.stdout.splitlines() if ln.split()[:1] == [key])
+        assert "3 plans" in line and "realised/predicted" in line
+    assert "lawnmower" not in done.stdout
 
 
 def test_the_dask_path_runs_against_a_local_cluster(tmp_path: Path, small_config: Path,
