@@ -55,6 +55,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.campaign import iter_trial_files
+from companion.simulate_cli import positive
 
 __all__ = [
     "COMPARISONS",
@@ -651,16 +652,6 @@ def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[str]])
 # --- the command -----------------------------------------------------------------------------
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return value
-
-
 def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "report",
@@ -674,9 +665,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--band", choices=[b.value for b in Band], default=Band.CI.value,
                    help="90%% bounds: t-interval of the mean (ci, default) or the 5-95%% "
                    "percentile band of the trials")
-    p.add_argument("--grid-s", type=_positive_float, default=1.0,
+    p.add_argument("--grid-s", type=positive(float), default=1.0,
                    help="common time grid step (default 1 s)")
-    p.add_argument("--cdf-bin-s", type=_positive_float, default=100.0,
+    p.add_argument("--cdf-bin-s", type=positive(float), default=100.0,
                    help="time histogram bin of the entropy CDF (default 100 s)")
     p.set_defaults(func=run)
 

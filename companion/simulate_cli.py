@@ -23,7 +23,7 @@ from mission.objectives import Objective
 from mission.planner import Optimizer
 from mission.simulation import Sample
 
-__all__ = ["add_parser", "parse_field", "run", "trial_record", "write_record"]
+__all__ = ["add_parser", "parse_field", "positive", "run", "trial_record", "write_record"]
 
 
 def parse_field(text: str) -> tuple[float, float]:
@@ -38,7 +38,9 @@ def parse_field(text: str) -> tuple[float, float]:
     return (values[0], values[-1])
 
 
-def _positive(kind: type) -> Any:
+def positive(kind: type) -> Any:
+    """An argparse type: ``kind(text)``, which must be > 0."""
+
     def parse(text: str) -> Any:
         try:
             value = kind(text)
@@ -58,10 +60,10 @@ def add_common_options(p: argparse.ArgumentParser) -> None:
                    help="global viewpoint objective (default: time-varying)")
     p.add_argument("--optimizer", choices=[o.value for o in Optimizer],
                    help="CMA-ES variant (default: global)")
-    p.add_argument("--budget-s", type=_positive(float), help="mission time budget (default 300)")
+    p.add_argument("--budget-s", type=positive(float), help="mission time budget (default 300)")
     p.add_argument("--field-m", type=parse_field, metavar="W[xH]",
                    help="field size in metres (default 50x50)")
-    p.add_argument("--resolution-m", type=_positive(float), help="map cell size (default 0.5)")
+    p.add_argument("--resolution-m", type=positive(float), help="map cell size (default 0.5)")
     p.add_argument("--charge-planning-time", action="store_true", default=None,
                    help="hover while planning and take planning time from the budget")
 
