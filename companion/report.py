@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.campaign import iter_trial_files
+from companion.campaign import Timing, iter_trial_files
 from companion.simulate_cli import positive
 
 __all__ = [
@@ -84,7 +84,7 @@ METRICS: tuple[tuple[str, str], ...] = (
 )
 ALTITUDE = "altitude_m"  # of each measurement; kept on the grid beside the metrics, not plotted
 MARKS_S = (100.0, 200.0, 300.0)
-TIMINGS = ("free", "charged")
+TIMINGS = tuple(t.value for t in Timing)  # free first, as the paper's figures
 
 
 class ReportError(Exception):
@@ -432,7 +432,7 @@ def trial_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
     header = ["variant", "timing", "seed"]
     for t in marks:
         header += [f"entropy_{t:g}s", f"classification_rate_{t:g}s", f"f2_{t:g}s"]
-    first = _at(grid, marks[0])
+    at = [_at(grid, t) for t in marks]
     header += ["entropy_mission_mean", f"mean_altitude_m_to_{marks[0]:g}s", "replans",
                "planning_time_median_s", "wall_time_s"]
     rows: list[list[str]] = []
@@ -440,13 +440,12 @@ def trial_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
         g = campaign.groups[key]
         for j, seed in enumerate(g.seeds):
             row = [g.variant, g.timing, str(seed)]
-            for t in marks:
-                i = _at(grid, t)
+            for i in at:
                 row += [f"{g.curves['entropy'][j, i]:.2f}",
                         f"{g.curves['classification_rate'][j, i]:.4f}",
                         f"{g.curves['f2'][j, i]:.4f}"]
             row.append(f"{g.curves['entropy'][j].mean():.2f}")
-            held = g.curves[ALTITUDE][j, 1 : first + 1]
+            held = g.curves[ALTITUDE][j, 1 : at[0] + 1]
             held = held[np.isfinite(held)]
             row.append(f"{held.mean():.2f}" if held.size else "")
             planning = g.trial_planning_s[j]
