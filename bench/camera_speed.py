@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import time
 
 import cv2
 import numpy as np
 import pupil_apriltags
+from pinning import one_core
 
 from mission.camera import pixels_to_ground
 from mission.field import Field
@@ -32,15 +32,6 @@ ALTITUDES_M = (2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0, 25.0, 30.
 SPEED_ALTITUDES_M = (2.0, 10.0, 30.0)
 # pupil-apriltags puts the pixel origin at the first pixel's corner, mission.camera at its centre.
 APRILTAG_TO_PINHOLE_PX = -0.5
-
-
-def one_core() -> str:
-    cv2.setNumThreads(1)
-    if hasattr(os, "sched_setaffinity"):
-        cpu = min(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {cpu})
-        return f"pinned to CPU {cpu}"
-    return "not pinned (no sched_setaffinity)"
 
 
 def release(detector: pupil_apriltags.Detector) -> None:

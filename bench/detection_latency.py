@@ -23,12 +23,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
-import os
 import time
 from collections.abc import Sequence
 
 import cv2
 import numpy as np
+from pinning import one_core
 
 from companion.camera import SimulatedCamera
 from companion.classifier import AprilTagClassifier, AprilTagConfig
@@ -43,15 +43,6 @@ from sitl.field import SimField
 
 DETECT_ALTITUDES_M = (4.0, 8.0, 12.0, 20.0)
 MAPPER_ALTITUDES_M = (4.0, 10.0, 20.0)
-
-
-def one_core() -> str:
-    cv2.setNumThreads(1)
-    if hasattr(os, "sched_setaffinity"):
-        cpu = min(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {cpu})
-        return f"pinned to CPU {cpu}"
-    return "not pinned (no sched_setaffinity)"
 
 
 def ms(values: Sequence[float]) -> str:
