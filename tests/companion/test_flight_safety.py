@@ -31,11 +31,10 @@ from sitl.autopilot import (
     free_udp_port,
 )
 from tests.companion.conftest import free_tcp_port
+from tests.fast_telemetry import FAST_RATES_HZ
 
 pytestmark = pytest.mark.slow
 
-RATES = {"HEARTBEAT": 10.0, "EXTENDED_SYS_STATE": 5.0, "BATTERY_STATUS": 5.0,
-         "SYS_STATUS": 5.0, "LOCAL_POSITION_NED": 20.0, "GLOBAL_POSITION_INT": 20.0}
 PARAMS = {"COM_OF_LOSS_T": 1.0, "RTL_RETURN_ALT": 10.0, "RTL_DESCEND_ALT": 8.0,
           "MPC_LAND_SPEED": 2.0, "MPC_TKO_SPEED": 2.5, "COM_FAIL_ACT_T": 1.0}
 
@@ -81,9 +80,9 @@ async def run_flight(
     telemetry_port: int | None = None,
 ) -> Outcome:
     port = free_udp_port()
-    links = [LinkConfig.with_rates("api", f"udpout:127.0.0.1:{port}", **RATES)]
+    links = [LinkConfig.with_rates("api", f"udpout:127.0.0.1:{port}", **FAST_RATES_HZ)]
     if gcs_port is not None:
-        links.append(LinkConfig.with_rates("gcs", f"udpout:127.0.0.1:{gcs_port}", **RATES))
+        links.append(LinkConfig.with_rates("gcs", f"udpout:127.0.0.1:{gcs_port}", **FAST_RATES_HZ))
     mock = MockAutopilot(AutopilotConfig(home=DEFAULT_HOME, links=tuple(links), params=PARAMS))
     data = {"telemetry": {"port": telemetry_port or free_tcp_port()},
             "mission": {"takeoff_altitude_m": 6.0}, **(user or {})}
