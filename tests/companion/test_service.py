@@ -29,10 +29,11 @@ from sitl.autopilot import (
     free_udp_port,
 )
 from tests.companion.conftest import free_tcp_port
-from tests.fast_telemetry import FAST_RATES_HZ
 
 pytestmark = pytest.mark.slow
 
+RATES = {"HEARTBEAT": 10.0, "EXTENDED_SYS_STATE": 5.0, "LOCAL_POSITION_NED": 20.0,
+         "GLOBAL_POSITION_INT": 20.0}
 # Offboard loss ends in Hold (PX4's default without RC), so that a vehicle whose companion died
 # is still in the air when the service comes back.
 PARAMS = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0, "RTL_RETURN_ALT": 10.0,
@@ -74,7 +75,7 @@ class Notify:
 @pytest.fixture
 def vehicle() -> Iterator[tuple[MockAutopilot, int]]:
     port = free_udp_port()
-    link = LinkConfig.with_rates("api", f"udpout:127.0.0.1:{port}", **FAST_RATES_HZ)
+    link = LinkConfig.with_rates("api", f"udpout:127.0.0.1:{port}", **RATES)
     with MockAutopilot(AutopilotConfig(home=DEFAULT_HOME, links=(link,), params=PARAMS)) as m:
         yield m, port
 
@@ -258,8 +259,8 @@ def test_pilot_trigger_mode_starts_and_an_mqtt_command_aborts(mosquitto: Any,
 
     host, broker_port = mosquitto
     api_port, gcs_port = free_udp_port(), free_udp_port()
-    links = (LinkConfig.with_rates("api", f"udpout:127.0.0.1:{api_port}", **FAST_RATES_HZ),
-             LinkConfig.with_rates("gcs", f"udpout:127.0.0.1:{gcs_port}", **FAST_RATES_HZ))
+    links = (LinkConfig.with_rates("api", f"udpout:127.0.0.1:{api_port}", **RATES),
+             LinkConfig.with_rates("gcs", f"udpout:127.0.0.1:{gcs_port}", **RATES))
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
     params = {**PARAMS, "MIS_TAKEOFF_ALT": 6.0}
     with MockAutopilot(AutopilotConfig(home=DEFAULT_HOME, links=links, params=params)) as mock:
