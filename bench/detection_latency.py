@@ -2,8 +2,8 @@
 
 Over the paper's field (50 x 50 m, 0.5 m cells, Poisson weeds as tag36h11 AprilTags of 0.35 m)
 seen by the default 640 x 480, 60 degree simulated camera, through the companion's own classes
-(``companion.camera.SimulatedCamera``, ``companion.classifier.AprilTagClassifier``,
-``companion.mapper.Mapper``), prints:
+(``companion.camera.RenderedCamera`` over ``sitl.sim_camera.SimRenderer``,
+``companion.classifier.AprilTagClassifier``, ``companion.mapper.Mapper``), prints:
 
 1. AprilTag detection time per 640 x 480 frame (median and p99) by altitude, at quad_decimate
    1 (the default) and 2;
@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 from pinning import one_core
 
-from companion.camera import SimulatedCamera
+from companion.camera import RenderedCamera
 from companion.classifier import AprilTagClassifier, AprilTagConfig
 from companion.interfaces import CameraFrame, VehiclePose
 from companion.mapper import Mapper
@@ -40,6 +40,7 @@ from mission.map import WeedMap
 from mission.sensor import SensorModel
 from sitl.camera import Pose, SimCamera
 from sitl.field import SimField
+from sitl.sim_camera import SimRenderer
 
 DETECT_ALTITUDES_M = (4.0, 8.0, 12.0, 20.0)
 MAPPER_ALTITUDES_M = (4.0, 10.0, 20.0)
@@ -92,7 +93,7 @@ def lawnmower_path(
 
 
 async def capture_to_map(
-    camera: SimulatedCamera, classifier: AprilTagClassifier, mapper: Mapper,
+    camera: RenderedCamera, classifier: AprilTagClassifier, mapper: Mapper,
     path: list[VehiclePose],
 ) -> dict[str, list[float]]:
     out: dict[str, list[float]] = {"total": [], "capture": [], "detect": [], "map": []}
@@ -166,7 +167,7 @@ def main() -> None:
         print(f"{h:>10.0f} {ms([r.map_s for r in reps])} {cells:>6.0f} {dets:>10.1f}")
 
     path = lawnmower_path(field, args.altitude, args.frames)
-    camera = SimulatedCamera(sim_camera)
+    camera = RenderedCamera(SimRenderer(sim_camera))
     wmap = WeedMap(field)
     mapper = Mapper(field, SensorModel(), wmap, camera.intrinsics, camera.mount)
     entropy0 = wmap.entropy()

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.campaign import iter_trial_files
+from evaluation.campaign import iter_trial_files
 
 
 @dataclass

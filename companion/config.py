@@ -10,6 +10,7 @@ Every error names the key and what is allowed.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import tomllib
@@ -39,6 +40,7 @@ __all__ = [
     "flight_config_from_dict",
     "load_flight_config",
     "load_mission_config",
+    "merge_tables",
     "read_toml",
 ]
 
@@ -55,6 +57,17 @@ def read_toml(path: Path) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"configuration file {path} is not valid TOML: {exc}") from exc
+
+
+def merge_tables(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``over`` laid on top, table by table (a deep copy; neither is changed)."""
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_tables(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 def _in_file(path: Path, exc: ConfigError) -> ConfigError:
@@ -281,8 +294,8 @@ class ServiceConfig:
 # telemetry and safety come from their own modules.
 def _companion_tables() -> dict[str, type]:
     from companion.camera import CameraConfig
+    from companion.mqtt.telemetry import TelemetryConfig
     from companion.safety import SafetyConfig
-    from companion.telemetry import TelemetryConfig
 
     return {
         "mission": MissionSection,

@@ -35,7 +35,6 @@ from typing import Any
 
 import numpy as np
 
-from companion import telemetry as topics
 from companion.config import EndAction, FlightConfig
 from companion.errors import CameraError, CompanionError, VehicleError
 from companion.interfaces import (
@@ -48,6 +47,7 @@ from companion.interfaces import (
     TelemetrySink,
     VehiclePose,
 )
+from companion.mqtt import telemetry as topics
 from companion.records import MissionRecords
 from companion.replanner import (
     LeadEstimator,

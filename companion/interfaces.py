@@ -28,6 +28,7 @@ __all__ = [
     "Classification",
     "Classifier",
     "Detection",
+    "FrameRenderer",
     "Setpoint",
     "TelemetrySink",
     "VehiclePose",
@@ -120,6 +121,20 @@ class Camera(Protocol):
         ...
 
     async def close(self) -> None: ...
+
+
+@runtime_checkable
+class FrameRenderer(Protocol):
+    """A blocking source that renders the frame seen from a pose (the simulated world's camera).
+
+    ``companion.camera`` runs it on the camera's worker thread behind the ``Camera`` protocol;
+    ``render`` returns ``(h, w)`` grayscale or ``(h, w, 3)`` BGR ``uint8``.
+    """
+
+    intrinsics: CameraIntrinsics
+    mount: CameraMount
+
+    def render(self, pose: VehiclePose) -> NDArray[np.uint8]: ...
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,8 +30,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.app import field_on_ground
+from companion.autopilot import MavsdkAutopilot
+from companion.camera import open_camera
+from companion.classifier import load_classifier
 from companion.config import FlightConfig, RestartAction
 from companion.errors import CompanionError, VehicleError
+from companion.flight import Flight
+from companion.interfaces import FrameRenderer
+from companion.mqtt import MqttCommandListener, MqttTelemetry
+from companion.records import MissionRecords, load_checkpoint
 
 __all__ = ["ControlServer", "Service", "find_interrupted", "notify", "send_control"]
 
@@ -108,7 +119,6 @@ def find_interrupted(records_dir: Path) -> Interrupted | None:
         checkpoint = directory / "map" / "checkpoint.npz"
         spent = 0.0
         if checkpoint.exists():
-            from companion.records import load_checkpoint
 
             with contextlib.suppress(CompanionError):
                 _, meta = load_checkpoint(checkpoint)
@@ -210,11 +220,13 @@ def send_control(path: Path, command: str, reason: str = "local", timeout_s: flo
 class Service:
     """Connect, wait for a start, fly, wait again (see the module docstring)."""
 
-    def __init__(self, config: FlightConfig, url: str | None = None, *, sim_field: Any = None,
+    def __init__(self, config: FlightConfig, url: str | None = None, *,
+                 renderer: FrameRenderer | None = None, truth: NDArray[np.bool_] | None = None,
                  clock: Any = time.monotonic) -> None:
         self.config = config
         self.url = url or config.vehicle.url
-        self.sim_field = sim_field
+        self.renderer = renderer
+        self.truth = truth
         self.clock = clock
         self.state = "starting"
         self.flight: Any = None
@@ -246,17 +258,11 @@ class Service:
 
     async def run(self) -> None:
         """Run until cancelled (SIGTERM)."""
-        from companion.autopilot import MavsdkAutopilot
-        from companion.camera import open_camera
-        from companion.classifier import load_classifier
-        from companion.fly_cli import field_on_ground
-        from companion.telemetry import MqttTelemetry
-
         cfg = self.config
         frame, _, polygon = cfg.geo_field.resolve()
         autopilot = MavsdkAutopilot(self.url, frame,
                                     system_timeout_s=cfg.vehicle.connect_timeout_s)
-        camera = open_camera(cfg.camera, self.sim_field)
+        camera = open_camera(cfg.camera, self.renderer)
         classifier = load_classifier(cfg.classifier.spec, cfg.classifier.options)
         async with contextlib.AsyncExitStack() as stack:
             stack.push_async_callback(camera.close)
@@ -318,7 +324,6 @@ class Service:
                                     f"{status.flight_mode}, left to whoever chose it")
             return None
         if action is RestartAction.CONTINUE and found.checkpoint is not None:
-            from companion.records import load_checkpoint
 
             wmap, _ = load_checkpoint(found.checkpoint)
             mark_interrupted(found, f"the service restarted; survey continued "
@@ -334,15 +339,12 @@ class Service:
 
     async def _fly(self, autopilot: Any, camera: Any, classifier: Any, telemetry: Any,
                    frame: Any, polygon: Any, resume: tuple[Any, float] | None) -> None:
-        from companion.flight import Flight
-        from companion.records import MissionRecords
-
         cfg = self.config
         records = MissionRecords(cfg.records.directory, "survey", config=cfg.raw, frame=frame,
                                  save_frames=cfg.records.save_frames)
         self.flight = Flight(
             cfg, autopilot, camera, classifier, telemetry, records, frame, polygon,
-            truth=None if self.sim_field is None else self.sim_field.truth_grid(),
+            truth=self.truth,
             initial_map=None if resume is None else resume[0],
             spent_s=0.0 if resume is None else resume[1],
         )
@@ -372,10 +374,6 @@ class Service:
             was = status.flight_mode
 
     async def _mqtt_commands(self) -> None:
-        try:
-            from companion.commands import MqttCommandListener
-        except ImportError:  # the command channel is optional
-            return
         async with MqttCommandListener(self.config.telemetry) as listener:
             while True:
                 command = await listener.get()

@@ -39,7 +39,7 @@ from mission.field import Field
 from mission.frames import FieldFrame, Geodetic
 from mission.groundtruth import WeedField, clustered_weeds, poisson_weeds
 
-__all__ = ["TAG36H11_CODES", "TAG_CELLS", "TAG_CELLS_BLACK", "SimField", "TagStyle"]
+__all__ = ["TAG36H11_CODES", "TAG_CELLS", "TAG_CELLS_BLACK", "SimField", "TagStyle", "seeded_field"]
 
 #: Number of distinct codes in the tag36h11 family (ids 0..586).
 TAG36H11_CODES = 587
@@ -271,3 +271,11 @@ def _check_count(n_weeds: int) -> None:
             f"n_weeds = {n_weeds} but the tag36h11 family has only {TAG36H11_CODES} distinct ids "
             f"(0..{TAG36H11_CODES - 1}); use at most {TAG36H11_CODES} weeds"
         )
+
+
+def seeded_field(field: Field, seed: int, n_weeds: int) -> SimField:
+    """The simulated field of ``weedscout sitl`` and ``--camera sim``: ``n_weeds`` Poisson-placed
+    tags over ``field``, from the first of two streams spawned from ``seed`` (the planner's seed
+    does not draw from it)."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[0])
+    return SimField.poisson(rng, field, n_weeds)

@@ -12,7 +12,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.campaign import (
+from cli.main import main
+from companion.config import load_mission_config
+from evaluation.campaign import (
     CampaignError,
     CampaignSpec,
     InlineBackend,
@@ -23,9 +25,7 @@ from companion.campaign import (
     run_job,
     trial_path,
 )
-from companion.cli import main
-from companion.config import load_mission_config
-from companion.report import Band, band, cdf_bins, entropy_cdf, load_campaign, marks_for
+from evaluation.report import Band, band, cdf_bins, entropy_cdf, load_campaign, marks_for
 from mission.experiment import PlannerKind
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -205,7 +205,7 @@ def test_objective_and_scheduler_with_workers_are_refused(capsys: pytest.Capture
 def test_bad_options_from_a_shell_exit_2_without_a_traceback(tmp_path: Path) -> None:
     for args in (["bench", "--planners", "nope"], ["bench", "--trials", "0"],
                  ["report", str(tmp_path)]):
-        done = subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True,
+        done = subprocess.run([sys.executable, "-m", "cli", *args], capture_output=True,
                               text=True, check=False, timeout=60)
         assert done.returncode == 2, done.stderr
         assert "error:" in done.stderr and "Traceback" not in done.stderr
@@ -289,7 +289,7 @@ def _write_record(root: Path, variant: str, seed: int, entropy: float, rate: flo
 def test_paired_differences_are_taken_on_the_same_fields(tmp_path: Path) -> None:
     from scipy import stats
 
-    from companion.report import paired_rows
+    from evaluation.report import paired_rows
 
     for seed, (mine, theirs) in enumerate(((100.0, 300.0), (200.0, 250.0), (400.0, 350.0))):
         _write_record(tmp_path, "ipp", seed, mine, 0.5)

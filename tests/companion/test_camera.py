@@ -25,8 +25,8 @@ from companion.camera import (
     CameraConfig,
     FolderCamera,
     OpenCvCamera,
+    RenderedCamera,
     ReplayFinishedError,
-    SimulatedCamera,
     load_calibration,
     open_camera,
     validate_frame,
@@ -37,6 +37,7 @@ from mission.camera import Attitude, CameraIntrinsics, CameraMount
 from mission.field import Field
 from sitl.camera import ImageEffects, Pose, SimCamera, SimCameraConfig
 from sitl.field import SimField
+from sitl.sim_camera import SimRenderer
 
 W, H = 64, 48
 DEADLINE_S = 10.0  # no test may wait on a camera longer than this
@@ -463,8 +464,9 @@ async def test_simulated_camera_renders_from_the_pose(sim_field: SimField) -> No
         intrinsics=CameraIntrinsics.from_fov(320, 240), effects=ImageEffects.none()
     )
     sim = SimCamera(sim_field, noiseless)
-    camera = open_camera(CameraConfig(source="sim", width_px=320, height_px=240), sim=sim)
-    assert isinstance(camera, SimulatedCamera)
+    camera = open_camera(CameraConfig(source="sim", width_px=320, height_px=240),
+                         SimRenderer(sim))
+    assert isinstance(camera, RenderedCamera)
     assert isinstance(camera, Camera)
     assert camera.intrinsics == sim.intrinsics
     assert camera.mount == sim.mount
@@ -486,7 +488,8 @@ async def test_simulated_camera_renders_from_the_pose(sim_field: SimField) -> No
 async def test_simulated_camera_from_a_field_uses_the_configured_lens(sim_field: SimField) -> None:
     mount = CameraMount(pitch_deg=5.0)
     config = CameraConfig(source="sim", width_px=160, height_px=120, hfov_deg=70.0, mount=mount)
-    camera = open_camera(config, sim=sim_field)
+    renderer = SimRenderer.over_field(sim_field, config.calibration().pinhole(), config.mount)
+    camera = open_camera(config, renderer)
     assert camera.intrinsics == CameraIntrinsics.from_fov(160, 120, 70.0)
     assert camera.mount == mount
     async with asyncio.timeout(DEADLINE_S):

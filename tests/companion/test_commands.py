@@ -25,22 +25,20 @@ import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from companion.commands import (
+from companion.errors import CompanionError, FlightConfigError
+from companion.mqtt import (
     COMMANDS,
     MAX_ID_CHARS,
     MAX_PAYLOAD_BYTES,
     MAX_REASON_CHARS,
+    TOPICS,
     Command,
     CommandError,
     MqttCommandListener,
-    parse_command,
-)
-from companion.errors import CompanionError, FlightConfigError
-from companion.telemetry import (
-    TOPICS,
     MqttTelemetry,
     TelemetryConfig,
     mqtt_password,
+    parse_command,
     telemetry_config_from_dict,
 )
 
@@ -213,7 +211,7 @@ async def test_a_listener_with_a_wrong_password_never_subscribes(
     secure_mosquitto: SecureBroker, caplog: pytest.LogCaptureFixture
 ) -> None:
     config = secure_mosquitto.telemetry_config("uav1", password_file=None, password="wrong")
-    caplog.set_level("ERROR", logger="companion.commands")
+    caplog.set_level("ERROR", logger="companion.mqtt.commands")
     async with MqttCommandListener(config) as listener:
         async with asyncio.timeout(WAIT_S):
             while listener.stats()["connect_failures"] < 2:  # refused, and tried again
@@ -365,7 +363,7 @@ async def test_a_full_queue_refuses_a_check_refuses_and_a_repeated_id_is_a_dupli
         Command("start", "a1"),  # a redelivery of a1: acknowledged again, not queued twice
         Command("resume", "a3"),  # refused by the check
     ]
-    caplog.set_level("ERROR", logger="companion.commands")
+    caplog.set_level("ERROR", logger="companion.mqtt.commands")
     async with (
         subscriber(broker, "operator", ACK_TOPIC) as acks,
         MqttCommandListener(broker.telemetry_config("uav1"), queue_size=1,

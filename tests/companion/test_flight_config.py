@@ -103,7 +103,7 @@ def test_fly_command_reports_a_bad_file_without_traceback(tmp_path: Path) -> Non
     bad.write_text('[field]\norigin_lat_deg = 50.6\norigin_lon_deg = 6.9\n'
                    '[safety]\nlink_loss_reaction = "pray"\n')
     done = subprocess.run(
-        [sys.executable, "-m", "companion.cli", "fly", "--connect", "udpin://0.0.0.0:14540",
+        [sys.executable, "-m", "cli", "fly", "--connect", "udpin://0.0.0.0:14540",
          "--config", str(bad)], capture_output=True, text=True, timeout=60, check=False,
     )
     assert done.returncode == 2

@@ -18,7 +18,8 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
-from companion.fly_cli import _sim_field, fly, sitl_config
+from cli.fly import sim_renderer, sitl_config
+from companion.app import fly
 from companion.records import read_events
 from mission.frames import NED, geodetic_to_ned, ned_to_geodetic
 from sitl.autopilot import (
@@ -30,6 +31,7 @@ from sitl.autopilot import (
     MockAutopilot,
     free_udp_port,
 )
+from sitl.field import seeded_field
 from tests.companion.conftest import free_tcp_port
 from tests.fast_telemetry import FAST_RATES_HZ
 
@@ -90,8 +92,10 @@ async def run_flight(
                          records=str(tmp_path / "records"))
     with mock:
         OUTCOME_PORTS.append(port)
+        world = seeded_field(config.planning.field, 0, 30)
         flight = asyncio.create_task(fly(config, f"udpin://127.0.0.1:{port}",
-                                         sim_field=_sim_field(config, 0, 30)))
+                                         renderer=sim_renderer(config, world),
+                                         truth=world.truth_grid()))
         injector = asyncio.create_task(inject(mock))
         async with asyncio.timeout(240):
             summary, records = await flight

@@ -33,14 +33,14 @@ def test_fly_with_simulated_camera_against_the_mock_autopilot(tmp_path: Path) ->
         f"[telemetry]\nport = {free_tcp_port()}\n"
     )
     autopilot = subprocess.Popen(
-        [sys.executable, "-m", "companion.cli", "sitl-autopilot", "--api-link",
+        [sys.executable, "-m", "cli", "sitl-autopilot", "--api-link",
          f"udpout:127.0.0.1:{port}", "--no-gcs-link", "--heartbeat-rate-hz", "10",
          "--param", "MPC_LAND_SPEED=2", "--status-interval-s", "0"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
     try:
         done = subprocess.run(
-            [sys.executable, "-m", "companion.cli", "fly", "--connect",
+            [sys.executable, "-m", "cli", "fly", "--connect",
              f"udpin://127.0.0.1:{port}", "--config", str(config), "--camera", "sim",
              "--weeds", "15", "--out", str(tmp_path / "records"), "--quiet"],
             capture_output=True, text=True, timeout=180, check=False,

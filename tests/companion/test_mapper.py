@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.camera import CameraConfig, SimulatedCamera, open_camera
+from companion.camera import CameraConfig, RenderedCamera, open_camera
 from companion.classifier import AprilTagClassifier, load_classifier
 from companion.interfaces import CameraFrame, Classification, Classifier, Detection, VehiclePose
 from companion.mapper import Mapper, MeasurementResult, cells_in_polygon, masked_update
@@ -27,6 +27,7 @@ from mission.map import WeedMap
 from mission.sensor import SensorModel
 from sitl.camera import Pose, SimCamera, SimCameraConfig
 from sitl.field import SimField
+from sitl.sim_camera import SimRenderer
 
 FIELD = Field(20.0, 20.0, 0.5)
 SENSOR = SensorModel()
@@ -49,17 +50,17 @@ def sim_field() -> SimField:
 
 
 @pytest.fixture(scope="module")
-def gray_camera(sim_field: SimField) -> SimulatedCamera:
+def gray_camera(sim_field: SimField) -> RenderedCamera:
     sim = SimCamera(sim_field, rng=np.random.default_rng(8))
-    camera = open_camera(CameraConfig(source="sim"), sim=sim)
-    assert isinstance(camera, SimulatedCamera)
+    camera = open_camera(CameraConfig(source="sim"), SimRenderer(sim))
+    assert isinstance(camera, RenderedCamera)
     return camera
 
 
 @pytest.fixture(scope="module")
-def color_camera(sim_field: SimField) -> SimulatedCamera:
+def color_camera(sim_field: SimField) -> RenderedCamera:
     sim = SimCamera(sim_field, SimCameraConfig(color=True), rng=np.random.default_rng(9))
-    return SimulatedCamera(sim)
+    return RenderedCamera(SimRenderer(sim))
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +80,7 @@ def _sim_pose(pose: VehiclePose) -> Pose:
 
 
 async def _measure(
-    camera: SimulatedCamera, classifier: Classifier, mapper: Mapper, pose: VehiclePose
+    camera: RenderedCamera, classifier: Classifier, mapper: Mapper, pose: VehiclePose
 ) -> tuple[Classification, MeasurementResult]:
     async with asyncio.timeout(DEADLINE_S):
         frame = await camera.capture(pose)
@@ -110,7 +111,7 @@ def _observed(result: MeasurementResult) -> np.ndarray:
 
 
 def _check_tags_mapped(
-    sim: SimField, camera: SimulatedCamera, result: MeasurementResult, pose: VehiclePose
+    sim: SimField, camera: RenderedCamera, result: MeasurementResult, pose: VehiclePose
 ) -> int:
     """Weed cells are the true tag cells in view, within one cell; detections land on their
     weeds. Returns the number of tags wholly in view."""
@@ -145,7 +146,7 @@ def _check_map_moved(before: np.ndarray, wmap: WeedMap, result: MeasurementResul
 
 
 async def test_at_4_m_the_weed_cells_are_the_tags_in_view(
-    sim_field: SimField, gray_camera: SimulatedCamera, apriltag: AprilTagClassifier
+    sim_field: SimField, gray_camera: RenderedCamera, apriltag: AprilTagClassifier
 ) -> None:
     wmap = WeedMap(FIELD)
     mapper = Mapper(FIELD, SENSOR, wmap, gray_camera.intrinsics, gray_camera.mount)
@@ -168,7 +169,7 @@ async def test_at_4_m_the_weed_cells_are_the_tags_in_view(
 
 
 async def test_tilted_view_still_maps_tags_within_one_cell(
-    sim_field: SimField, gray_camera: SimulatedCamera, apriltag: AprilTagClassifier
+    sim_field: SimField, gray_camera: RenderedCamera, apriltag: AprilTagClassifier
 ) -> None:
     wmap = WeedMap(FIELD)
     mapper = Mapper(FIELD, SENSOR, wmap, gray_camera.intrinsics, gray_camera.mount)
@@ -189,7 +190,7 @@ async def test_tilted_view_still_maps_tags_within_one_cell(
 
 
 async def test_above_the_sensors_max_altitude_nothing_changes(
-    gray_camera: SimulatedCamera, apriltag: AprilTagClassifier
+    gray_camera: RenderedCamera, apriltag: AprilTagClassifier
 ) -> None:
     wmap = WeedMap(FIELD)
     mapper = Mapper(FIELD, SENSOR, wmap, gray_camera.intrinsics, gray_camera.mount)
@@ -207,7 +208,7 @@ async def test_above_the_sensors_max_altitude_nothing_changes(
 
 
 async def test_weed_mask_path_with_the_example_plugin_over_the_simulated_field(
-    color_camera: SimulatedCamera,
+    color_camera: RenderedCamera,
 ) -> None:
     """Crop leaves are green: the excess-green plug-in marks them, and each observed cell is
     labelled by the (half-resolution) mask at the pixel its centre images to."""

@@ -105,7 +105,7 @@ def serve(config: Path, notify: Notify, log: Path) -> subprocess.Popen[bytes]:
     env = dict(os.environ, NOTIFY_SOCKET=str(notify.path), WATCHDOG_USEC="2000000")
     with log.open("ab") as out:
         return subprocess.Popen(
-            [sys.executable, "-m", "companion.cli", "serve", "--config", str(config),
+            [sys.executable, "-m", "cli", "serve", "--config", str(config),
              "--camera", "sim", "--weeds", "15"], stdout=out, stderr=subprocess.STDOUT, env=env,
         )
 
@@ -255,7 +255,7 @@ def test_pilot_trigger_mode_starts_and_an_mqtt_command_aborts(mosquitto: Any,
     import aiomqtt
     from pymavlink import mavutil
 
-    from companion.commands import Command
+    from companion.mqtt import Command
 
     host, broker_port = mosquitto
     api_port, gcs_port = free_udp_port(), free_udp_port()

@@ -40,7 +40,7 @@ async def test_sitl_mission_flies_maps_replans_and_lands(mosquitto: Any, tmp_pat
 
         listener = asyncio.create_task(listen())
         proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "companion.cli", "sitl", "--budget-s", "50", "--seed", "2",
+            sys.executable, "-m", "cli", "sitl", "--budget-s", "50", "--seed", "2",
             "--weeds", "40", "--out", str(out), "--config", str(config),
             stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
         )

@@ -27,7 +27,7 @@ from PIL import Image
 
 from companion.errors import FlightConfigError
 from companion.interfaces import Detection, TelemetrySink, VehiclePose, VehicleStatus
-from companion.telemetry import (
+from companion.mqtt import (
     TOPICS,
     MapImagePublisher,
     MqttTelemetry,
@@ -332,7 +332,7 @@ async def test_broker_killed_mid_flight_then_restarted_delivery_resumes(
 
 CHILD = """
 import asyncio, sys
-from companion.telemetry import MqttTelemetry, TelemetryConfig
+from companion.mqtt import MqttTelemetry, TelemetryConfig
 
 async def main():
     config = TelemetryConfig(host=sys.argv[1], port=int(sys.argv[2]), vehicle_id=sys.argv[3])

@@ -12,9 +12,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from companion.config import flight_config_from_dict, load_flight_config
+from cli.fly import sim_renderer
+from companion.config import flight_config_from_dict, load_flight_config, merge_tables
 from companion.errors import CompanionError
+from companion.logs import setup_logging
 from mission.errors import ConfigError
+from sitl.field import seeded_field
 
 __all__ = ["add_parser"]
 
@@ -60,16 +63,16 @@ def _run_control(args: argparse.Namespace) -> int:
 
 
 def _run_serve(args: argparse.Namespace) -> int:
-    from companion.fly_cli import _merge, _setup_logging, _sim_field
     from companion.service import Service
 
-    _setup_logging(False)
+    setup_logging(False)
     try:
         config = load_flight_config(args.config)
         sim_field = None
         if args.camera == "sim":
-            config = flight_config_from_dict(_merge(config.raw, {"camera": {"source": "sim"}}))
-            sim_field = _sim_field(config, args.seed, args.weeds)
+            config = flight_config_from_dict(merge_tables(config.raw,
+                                                          {"camera": {"source": "sim"}}))
+            sim_field = seeded_field(config.planning.field, args.seed, args.weeds)
     except ConfigError as exc:
         print(f"weedscout serve: error: {exc}", file=sys.stderr)
         return 2
@@ -80,7 +83,12 @@ def _run_serve(args: argparse.Namespace) -> int:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, task.cancel)
-        await Service(config, args.connect, sim_field=sim_field).run()
+        if sim_field is None:
+            service = Service(config, args.connect)
+        else:
+            service = Service(config, args.connect, renderer=sim_renderer(config, sim_field),
+                              truth=sim_field.truth_grid())
+        await service.run()
 
     try:
         with contextlib.suppress(asyncio.CancelledError):

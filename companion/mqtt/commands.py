@@ -7,7 +7,7 @@ A ground station publishes a JSON command on ``{prefix}/{vehicle_id}/command``::
 - :class:`Command` is a validated command (frozen); :func:`parse_command` makes one from a
   payload's bytes or raises :class:`CommandError` with a message that says what is wrong.
 - :class:`MqttCommandListener` subscribes to the command topic with the vehicle's credentials
-  (the same :class:`~companion.telemetry.TelemetryConfig` as the telemetry sink), reconnects
+  (the same :class:`~companion.mqtt.TelemetryConfig` as the telemetry sink), reconnects
   forever while the broker is down, and puts every valid command on a bounded ``asyncio.Queue``
   for the service to act on. Every message that arrives is acknowledged on
   ``{prefix}/{vehicle_id}/command/ack`` with ``{"id", "accepted", "error", ...}``: a malformed or
@@ -39,7 +39,7 @@ from typing import Any, Final, Literal, Self, cast, get_args
 import aiomqtt
 
 from companion.errors import CompanionError
-from companion.telemetry import (
+from companion.mqtt.telemetry import (
     TelemetryConfig,
     _abandon_connect,  # the same half-open-socket clean-up as the telemetry sink
     encode_json,

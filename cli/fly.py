@@ -1,28 +1,29 @@
 """``weedscout fly`` (a real or simulated PX4 vehicle) and ``weedscout sitl`` (the built-in mock
-vehicle, field and camera, the main job's mission)."""
+vehicle, field and camera, the main job's mission): options, a progress line and the summary
+around :func:`companion.app.fly`."""
 
 from __future__ import annotations
 
 import argparse
 import asyncio
-import copy
-import logging
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from companion.config import FlightConfig, flight_config_from_dict, read_toml
+from cli.simulate import parse_field
+from companion.config import FlightConfig, flight_config_from_dict, merge_tables, read_toml
 from companion.errors import CompanionError
-from companion.simulate_cli import parse_field
+from companion.flight import FlightSummary
+from companion.logs import setup_logging
 from mission.errors import ConfigError
-from mission.frames import NED, FieldFrame, Geodetic, ned_to_geodetic
+from mission.frames import NED, Geodetic, ned_to_geodetic
+from sitl.field import SimField, seeded_field
 
-__all__ = ["SITL_DEFAULTS", "add_parser", "fly", "sitl_config"]
+if TYPE_CHECKING:
+    from sitl.sim_camera import SimRenderer
 
-log = logging.getLogger("weedscout")
+__all__ = ["SITL_DEFAULTS", "add_parser", "sim_renderer", "sitl_config"]
 
 #: The embedded mission of ``weedscout sitl``: a 30 x 30 m field around the mock's home, a
 #: 120 s survey, and a sensor model that matches what the simulated camera and the AprilTag
@@ -45,16 +46,6 @@ SITL_DEFAULTS: dict[str, Any] = {
 }
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(base)
-    for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
 def sitl_config(home: Geodetic, user: dict[str, Any] | None = None, **overrides: Any) -> (
     FlightConfig
 ):
@@ -63,7 +54,7 @@ def sitl_config(home: Geodetic, user: dict[str, Any] | None = None, **overrides:
     Unless the file places the field, it is centred on ``home`` with the ground at home's
     altitude.
     """
-    data = _merge(SITL_DEFAULTS, user or {})
+    data = merge_tables(SITL_DEFAULTS, user or {})
     fld = data["field"]
     for key, value in overrides.items():
         if value is None:
@@ -154,73 +145,25 @@ class _Progress:
             print(file=sys.stderr)
 
 
-async def fly(
-    config: FlightConfig,
-    url: str,
-    *,
-    sim_field: Any = None,
-    progress: Any = None,
-    mission_id: str | None = None,
-) -> tuple[Any, Path]:
-    """Fly one survey with ``config`` on the vehicle at ``url``; the summary and records path.
+def sim_renderer(config: FlightConfig, sim_field: SimField) -> SimRenderer:
+    """The simulated camera over ``sim_field`` with the configured intrinsics and mount."""
+    from sitl.sim_camera import SimRenderer
 
-    ``sim_field`` (a ``sitl.field.SimField``) makes the camera simulated over it, and gives the
-    ground truth for the tag recall in the summary.
-    """
-    from companion.autopilot import MavsdkAutopilot
-    from companion.camera import open_camera
-    from companion.classifier import load_classifier
-    from companion.flight import Flight
-    from companion.records import MissionRecords
-    from companion.telemetry import MqttTelemetry
-
-    frame, _, polygon = config.geo_field.resolve()
-    autopilot = MavsdkAutopilot(url, frame, system_timeout_s=config.vehicle.connect_timeout_s)
-    camera = open_camera(config.camera, sim_field)
-    classifier = load_classifier(config.classifier.spec, config.classifier.options)
-    try:
-        await autopilot.connect(config.vehicle.connect_timeout_s)
-        frame, polygon = await field_on_ground(autopilot, config)
-        records = MissionRecords(config.records.directory, mission_id or "survey",
-                                 config=config.raw, frame=frame,
-                                 save_frames=config.records.save_frames)
-        async with MqttTelemetry(config.telemetry) as telemetry:
-            flight = Flight(
-                config, autopilot, camera, classifier, telemetry, records, frame, polygon,
-                on_progress=progress,
-                truth=None if sim_field is None else sim_field.truth_grid(),
-            )
-            summary = await flight.run()
-    finally:
-        await camera.close()
-        await autopilot.close()
-        close = getattr(classifier, "close", None)
-        if close is not None:
-            close()
-    return summary, records.path
+    return SimRenderer.over_field(sim_field, config.camera.calibration().pinhole(),
+                                  config.camera.mount)
 
 
-async def field_on_ground(autopilot: Any, config: FlightConfig) -> tuple[
-    FieldFrame, tuple[tuple[float, float], ...]
-]:
-    """The field frame and fence polygon of a connected vehicle: a field without a configured
-    ground altitude lies at the vehicle's home altitude, which the adapter then uses."""
-    geo = config.geo_field
-    if geo.ground_alt_amsl_m is not None:
-        frame, _, polygon = geo.resolve()
-        return frame, polygon
-    home = await autopilot.wait_home(config.vehicle.ready_timeout_s)
-    frame, _, polygon = geo.resolve(home)
-    autopilot.use_field_frame(frame)
-    return frame, polygon
-
-
-def _fly_and_report(command: str, config: FlightConfig, url: str, sim_field: Any,
+def _fly_and_report(command: str, config: FlightConfig, url: str, sim_field: SimField | None,
                     quiet: bool) -> int:
     """Fly with a progress line, then print the summary; a companion error exits 1."""
+    from companion.app import fly
+
     progress = _Progress(config.mission.budget_s, quiet)
+    renderer = None if sim_field is None else sim_renderer(config, sim_field)
+    truth = None if sim_field is None else sim_field.truth_grid()
     try:
-        summary, path = asyncio.run(fly(config, url, sim_field=sim_field, progress=progress))
+        summary, path = asyncio.run(fly(config, url, renderer=renderer, truth=truth,
+                                        progress=progress))
     except CompanionError as exc:
         progress.done()
         print(f"weedscout {command}: error: {exc}", file=sys.stderr)
@@ -230,7 +173,7 @@ def _fly_and_report(command: str, config: FlightConfig, url: str, sim_field: Any
     return 0
 
 
-def _print_summary(summary: Any, path: Path) -> None:
+def _print_summary(summary: FlightSummary, path: Path) -> None:
     d = summary.as_dict()
     sp = d.get("setpoints") or {}
     rows = [
@@ -260,62 +203,29 @@ def _print_summary(summary: Any, path: Path) -> None:
     print(f"records: {path}")
 
 
-def _setup_logging(quiet: bool) -> None:
-    logging.basicConfig(level=logging.WARNING if quiet else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-                        stream=sys.stderr)
-    # Per-event lines go to the records; the terminal shows the progress line.
-    logging.getLogger("companion.flight").setLevel(logging.WARNING)
-    _route_mavsdk_logs()
-
-
-def _route_mavsdk_logs() -> None:
-    """MAVSDK's own log lines (printed by its C++ core) into Python's logging, as ``mavsdk``:
-    debug lines dropped, the rest at their level."""
-    from mavsdk.logging import LogLevel, log_subscribe
-
-    mavsdk_log = logging.getLogger("mavsdk")
-    levels = {LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING,
-              LogLevel.ERROR: logging.ERROR}
-
-    def handle(level: LogLevel, message: str, file: str | None, line: int) -> bool:
-        if level in levels:
-            mavsdk_log.log(levels[level], "%s", message)
-        return True  # handled: MAVSDK prints nothing itself
-
-    log_subscribe(handle)
-
-
 def _run_fly(args: argparse.Namespace) -> int:
     from companion.config import load_flight_config
 
-    _setup_logging(args.quiet)
+    setup_logging(args.quiet)
     try:
         config = load_flight_config(args.config)
         if args.out is not None:
-            config = flight_config_from_dict(_merge(config.raw, {
+            config = flight_config_from_dict(merge_tables(config.raw, {
                 "records": {"directory": str(args.out)}}))
     except ConfigError as exc:
         print(f"weedscout fly: error: {exc}", file=sys.stderr)
         return 2
     sim_field = None
     if args.camera == "sim":
-        sim_field = _sim_field(config, args.seed or 0, args.weeds)
-        config = flight_config_from_dict(_merge(config.raw, {"camera": {"source": "sim"}}))
+        sim_field = seeded_field(config.planning.field, args.seed or 0, args.weeds)
+        config = flight_config_from_dict(merge_tables(config.raw, {"camera": {"source": "sim"}}))
     return _fly_and_report("fly", config, args.connect, sim_field, args.quiet)
-
-
-def _sim_field(config: FlightConfig, seed: int, weeds: int) -> Any:
-    from sitl.field import SimField
-
-    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[0])
-    return SimField.poisson(rng, config.planning.field, weeds)
 
 
 def _run_sitl(args: argparse.Namespace) -> int:
     from sitl.autopilot import DEFAULT_HOME, AutopilotConfig, LinkConfig, MockAutopilot
 
-    _setup_logging(args.quiet)
+    setup_logging(args.quiet)
     try:
         user = read_toml(args.config) if args.config else None
         config = sitl_config(DEFAULT_HOME, user, field_m=args.field_m, budget_s=args.budget_s,
@@ -323,7 +233,7 @@ def _run_sitl(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"weedscout sitl: error: {exc}", file=sys.stderr)
         return 2
-    sim_field = _sim_field(config, args.seed, args.weeds)
+    sim_field = seeded_field(config.planning.field, args.seed, args.weeds)
     link = LinkConfig.with_rates("api", "udpin:127.0.0.1:0", HEARTBEAT=10)
     # A lower return altitude than PX4's 60 m default keeps the demo's way home short.
     params = {"COM_OF_LOSS_T": 1.0, "RTL_RETURN_ALT": 12.0, "RTL_DESCEND_ALT": 8.0}

@@ -1,8 +1,7 @@
 """The ``weedscout`` command line: a thin layer over importable functions.
 
-Each sub-command lives beside the code it drives and registers itself here through an
-``add_parser(subparsers)`` function that sets ``func`` (called with the parsed namespace, returns an
-exit code).
+Each sub-command's module in ``cli/`` registers itself here through an ``add_parser(subparsers)``
+function that sets ``func`` (called with the parsed namespace, returns an exit code).
 """
 
 from __future__ import annotations
@@ -10,6 +9,8 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+
+from cli import autopilot, bench, fly, report, serve, simulate
 
 __all__ = ["main"]
 
@@ -20,16 +21,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Informative path planning for UAV weed mapping, and its PX4 companion app.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from companion import bench_cli, fly_cli, report, service_cli, simulate_cli
-
-    for module in (simulate_cli, fly_cli, service_cli, bench_cli, report):
+    for module in (simulate, fly, serve, bench, report, autopilot):
         module.add_parser(sub)
-    try:
-        from sitl.autopilot import cli as autopilot_cli
-    except ImportError:  # pragma: no cover - the mock autopilot lands separately
-        pass
-    else:
-        autopilot_cli.add_parser(sub)
     return parser
 
 

@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from companion.campaign import (
+from cli.simulate import add_common_options, config_from_args
+from evaluation.campaign import (
     VARIANTS,
     Backend,
     CampaignError,
@@ -25,7 +26,6 @@ from companion.campaign import (
     run_campaign,
     timings_for,
 )
-from companion.simulate_cli import add_common_options, config_from_args
 from mission.errors import ConfigError
 
 __all__ = ["add_parser", "run"]

@@ -28,8 +28,8 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any, Protocol
 
-from companion.errors import CompanionError
-from companion.simulate_cli import trial_record
+from evaluation.errors import EvaluationError
+from evaluation.simulate import trial_record
 from mission.config import MissionConfig, config_to_dict
 from mission.experiment import PlannerKind, make_planner, run_trial
 from mission.objectives import Objective
@@ -56,7 +56,7 @@ __all__ = [
 ]
 
 
-class CampaignError(CompanionError):
+class CampaignError(EvaluationError):
     """The campaign cannot run as asked (unknown variant, conflicting results, no backend)."""
 
 

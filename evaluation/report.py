@@ -1,4 +1,4 @@
-"""``weedscout report DIR``: a campaign's figures and summary table (paper Section VI, Figs. 4-6).
+"""A campaign's figures and summary table (paper Section VI, Figs. 4-6).
 
 The trial files of ``weedscout bench`` (``DIR/<variant>/<free|charged>/trial-<seed>.json``) are
 read and each metric (map entropy, classification rate, F2) is put on a common time grid (1 s by
@@ -41,10 +41,8 @@ classification vs time-varying objectives (global CMA-ES), (c) no vs local vs gl
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -54,8 +52,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.campaign import Timing, iter_trial_files
-from companion.simulate_cli import positive
+from evaluation.campaign import Timing, iter_trial_files
+from evaluation.errors import EvaluationError
 
 __all__ = [
     "COMPARISONS",
@@ -65,7 +63,6 @@ __all__ = [
     "Comparison",
     "GroupData",
     "ReportError",
-    "add_parser",
     "band",
     "entropy_cdf",
     "load_campaign",
@@ -87,7 +84,7 @@ MARKS_S = (100.0, 200.0, 300.0)
 TIMINGS = tuple(t.value for t in Timing)  # free first, as the paper's figures
 
 
-class ReportError(Exception):
+class ReportError(EvaluationError):
     """The campaign directory holds nothing to report, or a setting is out of range."""
 
 
@@ -306,7 +303,7 @@ def _lawnmower_for(campaign: Campaign, timing: str) -> GroupData | None:
 
 
 def _order(campaign: Campaign) -> list[tuple[str, str]]:
-    from companion.campaign import VARIANTS
+    from evaluation.campaign import VARIANTS
 
     known = list(VARIANTS)
     rank = {name: i for i, name in enumerate(known)}
@@ -646,42 +643,3 @@ def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[str]])
         writer = csv.writer(f)
         writer.writerow(header)
         writer.writerows(rows)
-
-
-# --- the command -----------------------------------------------------------------------------
-
-
-def add_parser(subparsers: Any) -> None:
-    p = subparsers.add_parser(
-        "report",
-        help="figures and summary table of a 'weedscout bench' campaign",
-        description="Read DIR/<variant>/<free|charged>/trial-<seed>.json, print the summary "
-        "and paired tables and write OUT/summary.md, OUT/trials.csv (one row per trial) and the "
-        "paper's comparison figures as PNG.",
-    )
-    p.add_argument("dir", type=Path, metavar="DIR", help="campaign directory of weedscout bench")
-    p.add_argument("--out", type=Path, help="where the table and figures go (default DIR/report)")
-    p.add_argument("--band", choices=[b.value for b in Band], default=Band.CI.value,
-                   help="90%% bounds: t-interval of the mean (ci, default) or the 5-95%% "
-                   "percentile band of the trials")
-    p.add_argument("--grid-s", type=positive(float), default=1.0,
-                   help="common time grid step (default 1 s)")
-    p.add_argument("--cdf-bin-s", type=positive(float), default=100.0,
-                   help="time histogram bin of the entropy CDF (default 100 s)")
-    p.set_defaults(func=run)
-
-
-def run(args: argparse.Namespace) -> int:
-    out: Path = args.out or args.dir / "report"
-    try:
-        campaign = load_campaign(args.dir, args.grid_s)
-        files = write_report(campaign, out, Band(args.band), args.cdf_bin_s, str(args.dir))
-    except ReportError as exc:
-        print(f"weedscout report: error: {exc}", file=sys.stderr)
-        return 2
-    print(files.markdown)
-    print(f"table: {files.table}")
-    print(f"per-trial metrics: {files.trials}")
-    for f in files.figures:
-        print(f"figure: {f}")
-    return 0

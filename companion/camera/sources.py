@@ -5,14 +5,14 @@ Three sources, chosen by :class:`CameraConfig` and built by :func:`open_camera`:
 * :class:`OpenCvCamera`: a V4L2/USB device by index, or a GStreamer pipeline string
   (``cv2.CAP_GSTREAMER``), through ``cv2.VideoCapture``;
 * :class:`FolderCamera`: a folder of images replayed in name order (optionally looping);
-* :class:`SimulatedCamera`: ``sitl.camera.SimCamera`` rendering the simulated field from the pose
-  passed to ``capture``.
+* :class:`RenderedCamera`: a :class:`~companion.interfaces.FrameRenderer` (the simulated world's
+  camera, which ``sitl`` provides) rendering the frame seen from the pose passed to ``capture``.
 
 Every blocking call (opening a device, grabbing a frame, decoding a file, rendering) runs on the
 camera's own worker thread under a deadline (``asyncio.timeout``), so a stalled device costs the
 event loop nothing and the caller gets a :class:`~companion.errors.CameraError` naming the device
 after ``timeout_s``. The worker is a daemon thread that runs one call at a time, in order:
-``cv2.VideoCapture`` and ``SimCamera`` are not thread-safe, and a read that never returns keeps
+``cv2.VideoCapture`` and renderers are not thread-safe, and a read that never returns keeps
 only that thread (calls queued behind it time out and are cancelled) and cannot hold up the
 interpreter's exit, which a thread of ``asyncio.to_thread``'s shared executor would.
 
@@ -41,20 +41,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, TypeVar, get_args
+from typing import Any, Literal, TypeVar, get_args
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import CameraError, FlightConfigError
-from companion.interfaces import Camera, CameraFrame, VehiclePose
+from companion.interfaces import Camera, CameraFrame, FrameRenderer, VehiclePose
 from mission.camera import CameraIntrinsics, CameraMount
 from mission.errors import ConfigError
-
-if TYPE_CHECKING:
-    from sitl.camera import SimCamera
-    from sitl.field import SimField
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -63,8 +59,8 @@ __all__ = [
     "CameraSource",
     "FolderCamera",
     "OpenCvCamera",
+    "RenderedCamera",
     "ReplayFinishedError",
-    "SimulatedCamera",
     "load_calibration",
     "open_camera",
     "validate_frame",
@@ -96,7 +92,8 @@ class ReplayFinishedError(CameraError):
 class CameraConfig:
     """Which camera to use and how to read it (the ``[camera]`` section).
 
-    ``source``: ``"sim"`` (the ``sitl`` camera), ``"device"`` (``device``, a V4L2 index),
+    ``source``: ``"sim"`` (a renderer's frames: the simulated world's), ``"device"`` (``device``,
+    a V4L2 index),
     ``"gstreamer"`` (``pipeline``, ending in an ``appsink``) or ``"folder"`` (``folder``, replayed
     in name order, from the start again when ``loop``). ``width_px`` x ``height_px`` is the frame
     size every frame must have; ``hfov_deg`` gives the pinhole intrinsics (square pixels, centred
@@ -645,44 +642,28 @@ class FolderCamera:
         self._worker.close()
 
 
-class SimulatedCamera:
-    """``sitl.camera.SimCamera`` behind the ``Camera`` protocol.
+class RenderedCamera:
+    """A :class:`~companion.interfaces.FrameRenderer` behind the ``Camera`` protocol.
 
-    ``capture(pose)`` renders what the simulated camera sees from ``pose`` (converted to
-    ``sitl.camera.Pose``: position, attitude, velocity for motion blur) on the worker thread, and
-    stamps the frame with ``pose.time_s``: the frame is exposed at the pose it shows. The image is
-    grayscale, or BGR if the ``SimCamera`` renders colour.
+    ``capture(pose)`` renders what the renderer sees from ``pose`` on the worker thread, and
+    stamps the frame with ``pose.time_s``: the frame is exposed at the pose it shows.
     """
 
-    def __init__(self, sim: SimCamera, *, timeout_s: float = 1.0) -> None:
-        self.sim = sim
-        self.intrinsics: CameraIntrinsics = sim.intrinsics
-        self.mount: CameraMount = sim.mount
+    def __init__(self, renderer: FrameRenderer, *, timeout_s: float = 1.0) -> None:
+        self.renderer = renderer
+        self.intrinsics: CameraIntrinsics = renderer.intrinsics
+        self.mount: CameraMount = renderer.mount
         self._timeout_s = timeout_s
         self._worker = _Worker("camera-sim")
         self._index = 0
 
     async def capture(self, pose: VehiclePose | None = None) -> CameraFrame:
-        """The frame seen from ``pose`` (required: the simulated camera renders from it)."""
-        from sitl.camera import Pose
-
+        """The frame seen from ``pose`` (required: a rendered camera renders from it)."""
         if pose is None:
             raise CameraError("camera.source 'sim': capture needs the vehicle pose to render from")
-        try:
-            p = np.asarray(pose.position_m, dtype=np.float64).reshape(3)
-            v = np.asarray(pose.velocity_m_s, dtype=np.float64).reshape(3)
-            sim_pose = Pose(
-                (float(p[0]), float(p[1]), float(p[2])),
-                pose.attitude,
-                pose.time_s,
-                (float(v[0]), float(v[1]), float(v[2])),
-            )
-        except (ConfigError, ValueError, TypeError) as exc:
-            raise CameraError(f"camera.source 'sim': unusable pose {pose!r}: {exc}") from exc
 
         def render() -> ImageU8:
-            frame = self.sim.render(sim_pose)
-            return frame.bgr if frame.bgr is not None else frame.image
+            return self.renderer.render(pose)
 
         image = await self._worker.run(render, self._timeout_s, "rendering the simulated frame")
         k = self.intrinsics
@@ -699,29 +680,23 @@ class SimulatedCamera:
 
 def open_camera(
     config: CameraConfig,
-    sim: SimCamera | SimField | None = None,
+    renderer: FrameRenderer | None = None,
     *,
     clock: Callable[[], float] = time.monotonic,
 ) -> Camera:
     """The camera ``config`` describes (not yet reading: devices open at the first capture).
 
-    ``sim`` is the simulated world for ``source = "sim"``: a ``SimCamera`` used as it is, or a
-    ``SimField`` for which a grayscale ``SimCamera`` is built with the configured intrinsics and
-    mount. ``clock`` stamps the frames of real sources (the companion's monotonic clock).
-    Configuration problems (a missing folder, a bad calibration file) raise here.
+    ``renderer`` renders the frames for ``source = "sim"`` (the simulated world's camera, built
+    by the command line from ``sitl``). ``clock`` stamps the frames of real sources (the
+    companion's monotonic clock). Configuration problems (a missing folder, a bad calibration
+    file) raise here.
     """
     if config.source == "sim":
-        from sitl.camera import SimCamera, SimCameraConfig
-        from sitl.field import SimField
-
-        if isinstance(sim, SimField):
-            k = config.calibration().pinhole()
-            sim = SimCamera(sim, SimCameraConfig(intrinsics=k, mount=config.mount))
-        if not isinstance(sim, SimCamera):
+        if renderer is None:
             raise CameraError(
                 "camera.source = 'sim' needs the simulated field or camera (sitl) to render from"
             )
-        return SimulatedCamera(sim, timeout_s=config.timeout_s)
+        return RenderedCamera(renderer, timeout_s=config.timeout_s)
     calibration = config.calibration()
     if config.source == "folder":
         return FolderCamera(

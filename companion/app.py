@@ -1,0 +1,81 @@
+"""One survey flight wired from its parts: the MAVSDK autopilot, the camera, the classifier, MQTT
+telemetry and the records, handed to :class:`companion.flight.Flight`.
+
+No argument parsing here: the command line (``weedscout fly``, ``weedscout sitl``) and the service
+call :func:`fly` and :func:`field_on_ground`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.autopilot import MavsdkAutopilot
+from companion.camera import open_camera
+from companion.classifier import load_classifier
+from companion.config import FlightConfig
+from companion.flight import Flight, FlightSummary
+from companion.interfaces import FrameRenderer
+from companion.mqtt import MqttTelemetry
+from companion.records import MissionRecords
+from mission.frames import FieldFrame
+
+__all__ = ["field_on_ground", "fly"]
+
+
+async def fly(
+    config: FlightConfig,
+    url: str,
+    *,
+    renderer: FrameRenderer | None = None,
+    truth: NDArray[np.bool_] | None = None,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+    mission_id: str | None = None,
+) -> tuple[FlightSummary, Path]:
+    """Fly one survey with ``config`` on the vehicle at ``url``; the summary and records path.
+
+    ``renderer`` renders the camera's frames for ``camera.source = "sim"`` (the simulated world's
+    camera); ``truth`` (the weed grid) gives the tag recall in the summary.
+    """
+    frame, _, polygon = config.geo_field.resolve()
+    autopilot = MavsdkAutopilot(url, frame, system_timeout_s=config.vehicle.connect_timeout_s)
+    camera = open_camera(config.camera, renderer)
+    classifier = load_classifier(config.classifier.spec, config.classifier.options)
+    try:
+        await autopilot.connect(config.vehicle.connect_timeout_s)
+        frame, polygon = await field_on_ground(autopilot, config)
+        records = MissionRecords(config.records.directory, mission_id or "survey",
+                                 config=config.raw, frame=frame,
+                                 save_frames=config.records.save_frames)
+        async with MqttTelemetry(config.telemetry) as telemetry:
+            flight = Flight(
+                config, autopilot, camera, classifier, telemetry, records, frame, polygon,
+                on_progress=progress, truth=truth,
+            )
+            summary = await flight.run()
+    finally:
+        await camera.close()
+        await autopilot.close()
+        close = getattr(classifier, "close", None)
+        if close is not None:
+            close()
+    return summary, records.path
+
+
+async def field_on_ground(autopilot: MavsdkAutopilot, config: FlightConfig) -> tuple[
+    FieldFrame, tuple[tuple[float, float], ...]
+]:
+    """The field frame and fence polygon of a connected vehicle: a field without a configured
+    ground altitude lies at the vehicle's home altitude, which the adapter then uses."""
+    geo = config.geo_field
+    if geo.ground_alt_amsl_m is not None:
+        frame, _, polygon = geo.resolve()
+        return frame, polygon
+    home = await autopilot.wait_home(config.vehicle.ready_timeout_s)
+    frame, _, polygon = geo.resolve(home)
+    autopilot.use_field_frame(frame)
+    return frame, polygon
