@@ -16,13 +16,15 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from companion.config import load_mission_config
-from mission.config import MissionConfig
 from mission.experiment import run_trial
+
+if TYPE_CHECKING:
+    from mission.config import MissionConfig
 
 MARKS_S = (100.0, 200.0, 300.0)
 

@@ -24,7 +24,7 @@ import argparse
 import asyncio
 import math
 import time
-from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -41,6 +41,9 @@ from mission.sensor import SensorModel
 from sitl.camera import Pose, SimCamera
 from sitl.field import SimField
 from sitl.sim_camera import SimRenderer
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 DETECT_ALTITUDES_M = (4.0, 8.0, 12.0, 20.0)
 MAPPER_ALTITUDES_M = (4.0, 10.0, 20.0)
@@ -139,7 +142,7 @@ def main() -> None:
     classifiers = {d: AprilTagClassifier(AprilTagConfig(quad_decimate=d)) for d in (1.0, 2.0)}
     for h in DETECT_ALTITUDES_M:
         frames = [
-            CameraFrame(sim_camera.render(Pose.at(*p.position_m, p.attitude)).image, p.time_s)
+            CameraFrame(sim_camera.render(_sim_pose(p)).image, p.time_s)
             for p in random_poses(rng, sim, h, args.detect_frames)
         ]
         for d, clf in classifiers.items():
@@ -157,7 +160,7 @@ def main() -> None:
         wmap = WeedMap(field)
         mapper = Mapper(field, SensorModel(), wmap, k, sim_camera.mount)
         poses = random_poses(rng, sim, h, args.detect_frames)
-        frames = [CameraFrame(sim_camera.render(Pose.at(*p.position_m, p.attitude)).image,
+        frames = [CameraFrame(sim_camera.render(_sim_pose(p)).image,
                               p.time_s) for p in poses]
         classes = [classifier.classify(f) for f in frames]
         mapper.measurement(frames[0], poses[0], classes[0])  # warm up
@@ -191,3 +194,9 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def _sim_pose(pose: VehiclePose) -> Pose:
+    """The simulated camera's pose for a companion pose."""
+    x, y, z = (float(v) for v in pose.position_m)
+    return Pose.at(x, y, z, pose.attitude)

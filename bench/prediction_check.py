@@ -18,14 +18,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from evaluation.campaign import iter_trial_files
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 
 @dataclass

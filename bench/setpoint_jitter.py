@@ -30,8 +30,7 @@ import os
 import platform
 import threading
 import time
-from collections.abc import Iterator
-from multiprocessing.synchronize import Event
+from typing import TYPE_CHECKING
 
 import numpy as np
 from mavsdk import LogLevel, log_subscribe
@@ -44,6 +43,10 @@ from mission.config import MissionConfig
 from mission.experiment import run_trial
 from mission.frames import FieldFrame
 from sitl.autopilot import DEFAULT_HOME, AutopilotConfig, LinkConfig, MockAutopilot, free_udp_port
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
+    from multiprocessing.synchronize import Event
 
 #: Telemetry rates of an onboard link (PX4's ``mavlink start -m onboard`` is in this range).
 RATES_HZ = {
@@ -148,7 +151,7 @@ def main() -> int:
     parser.add_argument("--load", choices=["process", "thread", "none"], default="process")
     args = parser.parse_args()
     # MAVSDK's own debug and info lines would drown the figures; warnings still print.
-    log_subscribe(lambda level, message, file, line: level < LogLevel.WARN)
+    log_subscribe(lambda level, _message, _file, _line: level < LogLevel.WARN)
     load = (
         "none"
         if args.load == "none"

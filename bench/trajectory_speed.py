@@ -16,11 +16,14 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mission.trajectory import DynamicLimits, State, Trajectory, TrajectoryConfig, plan_trajectory
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
 
 LOW = np.array([0.0, 0.0, 5.0])
 HIGH = np.array([50.0, 50.0, 30.0])

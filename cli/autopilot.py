@@ -12,14 +12,16 @@ import logging
 import signal
 import sys
 import threading
-from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mission.frames import Geodetic
 from sitl.autopilot.autopilot import DEFAULT_HOME, AutopilotConfig, MockAutopilot
 from sitl.autopilot.errors import AutopilotError
 from sitl.autopilot.faults import FaultConfig
 from sitl.autopilot.link import DEFAULT_API_URL, DEFAULT_GCS_URL, LinkConfig
+
+if TYPE_CHECKING:
+    from types import FrameType
 
 __all__ = ["add_parser", "config_from_args", "run"]
 
@@ -135,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     stop = threading.Event()
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
+    def on_signal(_signum: int, _frame: FrameType | None) -> None:
         stop.set()
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}

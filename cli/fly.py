@@ -4,23 +4,24 @@ around :func:`companion.app.fly`."""
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from cli.simulate import parse_field
+from cli.options import parse_field
 from companion.config import FlightConfig, flight_config_from_dict, merge_tables, read_toml
 from companion.errors import CompanionError
-from companion.flight import FlightSummary
 from companion.logs import setup_logging
 from mission.errors import ConfigError
 from mission.frames import NED, Geodetic, ned_to_geodetic
 from sitl.field import SimField, seeded_field
 
 if TYPE_CHECKING:
+    import argparse
+
+    from companion.flight import FlightSummary
     from sitl.sim_camera import SimRenderer
 
 __all__ = ["SITL_DEFAULTS", "add_parser", "sim_renderer", "sitl_config"]

@@ -1,34 +1,91 @@
 """The ``weedscout`` command line: a thin layer over importable functions.
 
-Each sub-command's module in ``cli/`` registers itself here through an ``add_parser(subparsers)``
-function that sets ``func`` (called with the parsed namespace, returns an exit code).
+Each sub-command's module in ``cli/`` registers itself through an ``add_parser(subparsers)``
+function that sets ``func`` (called with the parsed namespace, returns an exit code). Only the
+module of the command given is imported: ``weedscout --help`` and a mistyped command answer
+without loading numpy, OpenCV, MAVSDK or the optimiser.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
-from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
-from cli import autopilot, bench, fly, report, serve, simulate
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
-__all__ = ["main"]
+__all__ = ["COMMANDS", "build_parser", "main"]
+
+#: Every command: the module that defines it, and its one-line help for ``weedscout --help``.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("cli.simulate", "fly one simulated mission over a seeded field"),
+    "fly": ("cli.fly", "fly an informative survey on a PX4 vehicle through MAVSDK"),
+    "sitl": ("cli.fly", "fly a full mission on the built-in mock PX4 vehicle (the main job)"),
+    "serve": ("cli.serve", "run as the onboard service: connect, report ready, fly on an "
+                           "explicit start"),
+    "start": ("cli.serve", "start the survey (talks to the running service)"),
+    "abort": ("cli.serve", "end the survey now (talks to the running service)"),
+    "pause": ("cli.serve", "hover and stop the budget clock (talks to the running service)"),
+    "resume": ("cli.serve", "continue a paused survey (talks to the running service)"),
+    "status": ("cli.serve", "what the service is doing (talks to the running service)"),
+    "bench": ("cli.bench", "run the paper's evaluation campaign (many trials of each planner "
+                           "variant)"),
+    "report": ("cli.report", "figures and summary table of a 'weedscout bench' campaign"),
+    "sitl-autopilot": ("cli.autopilot", "run the mock PX4 autopilot alone (for MAVSDK, "
+                                        "QGroundControl or MAVProxy)"),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _Only:
+    """The subparsers action seen by one module's ``add_parser``: registers the commands the
+    user asked for in full and leaves the rest to the stubs."""
+
+    def __init__(self, sub: argparse._SubParsersAction[argparse.ArgumentParser],
+                 wanted: str) -> None:
+        self._sub = sub
+        self._wanted = wanted
+        self._scratch = argparse.ArgumentParser().add_subparsers()
+
+    def add_parser(self, name: str, **kwargs: object) -> argparse.ArgumentParser:
+        target = self._sub if name == self._wanted else self._scratch
+        return target.add_parser(name, **kwargs)  # type: ignore[arg-type]
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser with every command listed; ``command``'s own options in full (all of them
+    when ``None``: slower, it imports every command's module)."""
     parser = argparse.ArgumentParser(
         prog="weedscout",
         description="Informative path planning for UAV weed mapping, and its PX4 companion app.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (simulate, fly, serve, bench, report, autopilot):
-        module.add_parser(sub)
+    if command is None:
+        for module in dict.fromkeys(m for m, _ in COMMANDS.values()):
+            importlib.import_module(module).add_parser(sub)
+        return parser
+    for name, (module, text) in COMMANDS.items():
+        if name == command:
+            importlib.import_module(module).add_parser(_Only(sub, command))
+        else:
+            sub.add_parser(name, help=text, add_help=False)
     return parser
 
 
+def _command_of(argv: Sequence[str]) -> str | None:
+    """The command named in ``argv`` (its first argument that is not an option), if known."""
+    for arg in argv:
+        if not arg.startswith("-"):
+            return arg if arg in COMMANDS else None
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    command = _command_of(args_list)
+    parser = build_parser(command) if command is not None else build_parser("")
+    args = parser.parse_args(args_list)
     try:
         return int(args.func(args))
     except KeyboardInterrupt:

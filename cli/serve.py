@@ -3,14 +3,13 @@ local controls)."""
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
 import json
 import signal
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from cli.fly import sim_renderer
 from companion.config import flight_config_from_dict, load_flight_config, merge_tables
@@ -18,6 +17,9 @@ from companion.errors import CompanionError
 from companion.logs import setup_logging
 from mission.errors import ConfigError
 from sitl.field import seeded_field
+
+if TYPE_CHECKING:
+    import argparse
 
 __all__ = ["add_parser"]
 

@@ -2,52 +2,28 @@
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from cli.options import parse_field, positive
 from companion.config import load_mission_config
-from evaluation.plots import plot_mission
 from evaluation.simulate import summary_table, trial_record, variant_label, write_record
-from mission.config import MissionConfig
 from mission.errors import ConfigError
 from mission.experiment import PlannerKind, run_trial
 from mission.field import Field
 from mission.objectives import Objective
 from mission.planner import Optimizer
-from mission.simulation import Sample
+
+if TYPE_CHECKING:
+    import argparse
+
+    from mission.config import MissionConfig
+    from mission.simulation import Sample
 
 __all__ = ["add_common_options", "add_parser", "config_from_args", "parse_field", "positive", "run"]
-
-
-def parse_field(text: str) -> tuple[float, float]:
-    """``"50"`` or ``"60x40"`` (metres, east by north)."""
-    parts = text.lower().split("x")
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected W or WxH in metres, got {text!r}") from None
-    if len(values) not in (1, 2) or not all(v > 0 for v in values):
-        raise argparse.ArgumentTypeError(f"expected W or WxH with positive sizes, got {text!r}")
-    return (values[0], values[-1])
-
-
-def positive(kind: type) -> Any:
-    """An argparse type: ``kind(text)``, which must be > 0."""
-
-    def parse(text: str) -> Any:
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a {kind.__name__}, got {text!r}") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-        return value
-
-    return parse
 
 
 def add_common_options(p: argparse.ArgumentParser) -> None:
@@ -131,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - started
+    from evaluation.plots import plot_mission  # matplotlib: only once there is a figure
+
     record = trial_record(trial, config, wall)
     record_path = write_record(out, record)
     assert trial.result.final_map is not None

@@ -7,22 +7,25 @@ call :func:`fly` and :func:`field_on_ground`.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from pathlib import Path
-from typing import Any
-
-import numpy as np
-from numpy.typing import NDArray
+from typing import TYPE_CHECKING, Any
 
 from companion.autopilot import MavsdkAutopilot
 from companion.camera import open_camera
 from companion.classifier import load_classifier
-from companion.config import FlightConfig
 from companion.flight import Flight, FlightSummary
-from companion.interfaces import FrameRenderer
 from companion.mqtt import MqttTelemetry
 from companion.records import MissionRecords
-from mission.frames import FieldFrame
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+    from pathlib import Path
+
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from companion.config import FlightConfig
+    from companion.interfaces import FrameRenderer
+    from mission.frames import FieldFrame
 
 __all__ = ["field_on_ground", "fly"]
 

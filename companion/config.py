@@ -16,14 +16,16 @@ import math
 import tomllib
 from dataclasses import dataclass
 from enum import StrEnum
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mission.config import MissionConfig, dataclass_from_table, mission_config_from_dict
 from mission.errors import ConfigError
 from mission.experiment import PlannerKind
 from mission.field import Field
 from mission.frames import NED, FieldFrame, Geodetic, geodetic_to_ned_array, ned_to_geodetic
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 __all__ = [
     "ClassifierConfig",

@@ -27,7 +27,7 @@ def route_mavsdk_logs() -> None:
     levels = {LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING,
               LogLevel.ERROR: logging.ERROR}
 
-    def handle(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+    def handle(level: LogLevel, message: str, _file: str | None, _line: int) -> bool:
         if level in levels:
             mavsdk_log.log(levels[level], "%s", message)
         return True  # handled: MAVSDK prints nothing itself

@@ -25,8 +25,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from enum import StrEnum
-from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from evaluation.errors import EvaluationError
 from evaluation.simulate import trial_record
@@ -34,6 +33,9 @@ from mission.config import MissionConfig, config_to_dict
 from mission.experiment import PlannerKind, make_planner, run_trial
 from mission.objectives import Objective
 from mission.planner import Optimizer
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 __all__ = [
     "VARIANTS",
@@ -294,7 +296,7 @@ class InlineBackend:
         for job in jobs:
             try:
                 yield job, runner(job), None
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001 - a failed trial is recorded and retried
                 yield job, None, exc
 
 

@@ -46,14 +46,16 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from evaluation.campaign import Timing, iter_trial_files
 from evaluation.errors import EvaluationError
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 __all__ = [
     "COMPARISONS",

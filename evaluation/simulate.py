@@ -5,14 +5,17 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mission.config import MissionConfig, config_to_dict
 from mission.experiment import PlannerKind, Trial
-from mission.simulation import Sample
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from mission.simulation import Sample
 
 __all__ = ["summary_table", "trial_record", "value_at", "variant_label", "write_record"]
 

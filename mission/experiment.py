@@ -7,19 +7,23 @@ every planner flies over the same fields.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mission.config import MissionConfig
 from mission.errors import ConfigError
 from mission.groundtruth import WeedField, poisson_weeds, random_weed_count
 from mission.lawnmower import LawnmowerPlanner
 from mission.planner import InformativePlanner
 from mission.rigtree import RigTreePlanner
 from mission.simulation import MissionResult, Planner, Sample, run_mission
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from mission.config import MissionConfig
 
 __all__ = ["PlannerKind", "Trial", "make_field", "make_planner", "run_trial"]
 

@@ -9,12 +9,16 @@ that contains it (``truth_grid``); that grid is what the F2 score is computed ag
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mission.errors import ConfigError
-from mission.field import Field
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from mission.field import Field
 
 __all__ = ["WeedField", "clustered_weeds", "poisson_weeds", "random_weed_count"]
 

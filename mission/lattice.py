@@ -11,13 +11,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mission.errors import ConfigError
-from mission.field import Field
-from mission.sensor import SensorModel
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from mission.field import Field
+    from mission.sensor import SensorModel
 
 __all__ = ["LatticeConfig", "build_lattice"]
 

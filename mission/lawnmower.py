@@ -14,19 +14,24 @@ cell (measurements fall every 1 / f s, not at the lanes' ends), the one that see
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mission.errors import ConfigError
-from mission.field import Field
-from mission.map import WeedMap
 from mission.objectives import Gain, Prediction
 from mission.planner import Plan, PlanDiagnostics, measurement_times
-from mission.sensor import SensorModel
 from mission.trajectory import DynamicLimits, State, Trajectory, TrajectoryConfig, plan_trajectory
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Iterator
+
+    from numpy.typing import NDArray
+
+    from mission.field import Field
+    from mission.map import WeedMap
+    from mission.sensor import SensorModel
 
 __all__ = ["LawnmowerConfig", "LawnmowerPattern", "LawnmowerPlanner", "coverage_mask"]
 

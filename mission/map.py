@@ -10,12 +10,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mission.errors import ConfigError
-from mission.field import CellWindow, Field
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from mission.field import CellWindow, Field
 
 __all__ = ["MapConfig", "WeedMap", "cell_entropy", "f2_score", "logit"]
 

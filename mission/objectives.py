@@ -13,12 +13,16 @@ The time-varying objective of Alg. 1 chooses between them per viewpoint (``choos
 from __future__ import annotations
 
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mission.map import WeedMap, cell_entropy
-from mission.sensor import SensorModel
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from mission.sensor import SensorModel
 
 __all__ = ["Gain", "Objective", "Prediction", "choose_objective", "predicted_path_gain"]
 

@@ -20,18 +20,21 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
-import cma
 import numpy as np
-from numpy.typing import NDArray
 
 from mission.errors import ConfigError
-from mission.field import Field
 from mission.lattice import LatticeConfig, build_lattice
-from mission.map import WeedMap
 from mission.objectives import Gain, Objective, Prediction, choose_objective
-from mission.sensor import SensorModel
 from mission.trajectory import DynamicLimits, State, Trajectory, TrajectoryConfig, plan_trajectory
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from mission.field import Field
+    from mission.map import WeedMap
+    from mission.sensor import SensorModel
 
 __all__ = [
     "CmaConfig",
@@ -325,6 +328,8 @@ class InformativePlanner:
         Out-of-bounds candidates are repaired by pycma's boundary transformation. Randomness comes
         from ``rng`` alone, so a seeded run is reproducible.
         """
+        import cma  # pycma costs seconds to import: only when the optimiser runs
+
         cfg = self.config.cma
         n_move = int(movable.sum())
         x0 = np.clip(points[movable], self._lower, self._upper).ravel()

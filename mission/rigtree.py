@@ -46,9 +46,9 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mission.errors import ConfigError, PlanningError
 from mission.field import CellWindow, Field
@@ -56,8 +56,12 @@ from mission.lattice import LatticeConfig
 from mission.map import WeedMap, cell_entropy
 from mission.objectives import Gain, Prediction
 from mission.planner import Plan, PlanDiagnostics, measurement_times
-from mission.sensor import SensorModel
 from mission.trajectory import DynamicLimits, State, Trajectory, TrajectoryConfig, plan_trajectory
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from mission.sensor import SensorModel
 
 __all__ = ["Extension", "RigTree", "RigTreeConfig", "RigTreePlanner", "Vertex"]
 

@@ -13,17 +13,20 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mission.errors import ConfigError
-from mission.groundtruth import WeedField
 from mission.map import MapConfig, WeedMap
-from mission.planner import Plan
 from mission.sensor import SensorModel, simulate_labels
 from mission.trajectory import State
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from mission.groundtruth import WeedField
+    from mission.planner import Plan
 
 __all__ = [
     "MissionResult",

@@ -9,9 +9,9 @@ times until the samples are within the limits (:mod:`.timing`).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
 
 from mission.errors import ConfigError
 from mission.trajectory.config import DynamicLimits, TrajectoryConfig
@@ -26,6 +26,9 @@ from mission.trajectory.timing import (
 )
 from mission.trajectory.trajectory import Trajectory
 from mission.trajectory.vertices import State, as_waypoints, start_transition
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["hold_trajectory", "plan_trajectory"]
 

@@ -28,9 +28,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from fractions import Fraction
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mission.trajectory.polynomial import (
     cost_matrix,
@@ -41,6 +41,9 @@ from mission.trajectory.polynomial import (
     segment_cost_matrix,
 )
 from mission.trajectory.vertices import fixed_mask
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
 
 __all__ = ["Layout", "coefficients", "layout", "solve", "solve_segment", "trajectory_cost"]
 

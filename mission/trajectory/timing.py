@@ -34,12 +34,16 @@ and the solution's peaks then grow instead of shrinking (in random cases it dive
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
-from mission.trajectory.config import DynamicLimits
 from mission.trajectory.polynomial import basis
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from mission.trajectory.config import DynamicLimits
 
 __all__ = [
     "RATIO_LIMIT",

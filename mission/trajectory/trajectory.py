@@ -10,14 +10,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
 
 from mission.errors import ConfigError
 from mission.trajectory.polynomial import derivative_factors, evaluate
 from mission.trajectory.solver import trajectory_cost
 from mission.trajectory.vertices import State
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["Trajectory"]
 
