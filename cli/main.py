@@ -38,6 +38,24 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: Modules that only an install extra brings, and that extra.
+EXTRA_OF: dict[str, str] = {
+    "matplotlib": "eval", "scipy": "eval", "tqdm": "eval",
+    "pymavlink": "sitl", "distributed": "cluster", "dask": "cluster",
+}
+
+
+def _missing_extra(command: str, exc: ModuleNotFoundError) -> int | None:
+    """The exit code after explaining a module that an install extra would bring, if it is one."""
+    top = (exc.name or "").split(".")[0]
+    extra = EXTRA_OF.get(top)
+    if extra is None:
+        return None
+    print(f"weedscout {command}: error: this command needs the '{extra}' extra ({top} is not "
+          f"installed): pip install 'weedscout[{extra}]'", file=sys.stderr)
+    return 2
+
+
 class _Only:
     """The subparsers action seen by one module's ``add_parser``: registers the commands the
     user asked for in full and leaves the rest to the stubs."""
@@ -84,10 +102,15 @@ def _command_of(argv: Sequence[str]) -> str | None:
 def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     command = _command_of(args_list)
-    parser = build_parser(command) if command is not None else build_parser("")
-    args = parser.parse_args(args_list)
     try:
+        parser = build_parser(command) if command is not None else build_parser("")
+        args = parser.parse_args(args_list)
         return int(args.func(args))
+    except ModuleNotFoundError as exc:
+        code = _missing_extra(command or "", exc)
+        if code is None:
+            raise
+        return code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
