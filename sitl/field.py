@@ -29,15 +29,18 @@ import math
 from dataclasses import dataclass
 from dataclasses import field as _field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mission.errors import ConfigError
-from mission.field import Field
 from mission.frames import FieldFrame, Geodetic
 from mission.groundtruth import WeedField, clustered_weeds, poisson_weeds
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from mission.field import Field
 
 __all__ = ["TAG36H11_CODES", "TAG_CELLS", "TAG_CELLS_BLACK", "SimField", "TagStyle", "seeded_field"]
 

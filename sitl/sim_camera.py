@@ -8,15 +8,20 @@ errors only.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from numpy.typing import NDArray
 
 from companion.errors import CameraError
-from companion.interfaces import VehiclePose
-from mission.camera import CameraIntrinsics, CameraMount
 from mission.errors import ConfigError
 from sitl.camera import Pose, SimCamera, SimCameraConfig
-from sitl.field import SimField
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from companion.interfaces import VehiclePose
+    from mission.camera import CameraIntrinsics, CameraMount
+    from sitl.field import SimField
 
 __all__ = ["SimRenderer"]
 

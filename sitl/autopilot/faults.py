@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from sitl.autopilot.errors import AutopilotConfigError
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
 
 __all__ = ["FaultConfig", "FaultInjector", "FaultState"]
 

@@ -14,12 +14,9 @@ from __future__ import annotations
 import logging
 import os
 import socket
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 os.environ.setdefault("MAVLINK20", "1")  # before mavutil is imported anywhere through us
 
@@ -27,6 +24,11 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl.autopilot.errors import AutopilotConfigError, LinkError
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping
+
+    import numpy as np
 
 __all__ = [
     "DEFAULT_API_URL",
@@ -196,7 +198,7 @@ class Link:
         for _ in range(limit):
             try:
                 msg = self._next_message()
-            except Exception as exc:  # a transport or parser error must not stop the autopilot
+            except Exception as exc:  # noqa: BLE001 - a transport or parser error must not stop it
                 self.errors += 1
                 log.debug("link %s: receive failed: %s", self.name, exc)
                 break
@@ -238,7 +240,7 @@ class Link:
         """Pack and send; a dropped packet still uses a sequence number, as on a radio."""
         try:
             buf = msg.pack(self._mav)
-        except Exception as exc:  # a bad field value is our bug, but must not stop the loop
+        except Exception as exc:  # noqa: BLE001 - a bad field (our bug) must not stop the loop
             self.errors += 1
             log.warning("link %s: cannot pack %s: %s", self.name, msg.get_type(), exc)
             return
@@ -248,7 +250,7 @@ class Link:
             return
         try:
             self._conn.write(buf)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - a failed send is counted, the loop goes on
             self.errors += 1
             log.debug("link %s: send failed: %s", self.name, exc)
             return
@@ -269,5 +271,5 @@ class Link:
     def close(self) -> None:
         try:
             self._conn.close()
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - closing is best effort
             log.debug("link %s: close failed: %s", self.name, exc)

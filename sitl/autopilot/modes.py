@@ -37,9 +37,12 @@ import math
 from collections import deque
 from dataclasses import dataclass
 from enum import Enum, IntEnum
+from typing import TYPE_CHECKING
 
-from sitl.autopilot.params import ParamStore
 from sitl.autopilot.vehicle import NAN, MotionLimits, Setpoint, VehicleState
+
+if TYPE_CHECKING:
+    from sitl.autopilot.params import ParamStore
 
 __all__ = [
     "FORCE_MAGIC",
@@ -315,7 +318,11 @@ class Commander:
         return ACCEPTED
 
     def takeoff(
-        self, now_s: float, vs: VehicleState, health: Health, altitude_above_home_m: float | None
+        self,
+        now_s: float,  # noqa: ARG002 - the same leading arguments as arm and request_mode
+        vs: VehicleState,
+        health: Health,
+        altitude_above_home_m: float | None,
     ) -> CommandOutcome:
         if not self.armed:
             self._say(4, "Takeoff denied: disarmed")
@@ -566,7 +573,7 @@ class Commander:
             sp = Setpoint(velocity_ned_m_s=(NAN, NAN, speed), acceleration_ned_m_s2=(0.0, 0.0, NAN))
             return sp, limits, True
         if mode is FlightMode.RTL:
-            return self._rtl(now_s, vs, limits), limits, True
+            return self._rtl(now_s, vs), limits, True
         # offboard
         offboard = self._offboard_sp
         if offboard is None:
@@ -581,7 +588,7 @@ class Commander:
             yaw_rad=self._hold_yaw,
         )
 
-    def _rtl(self, now_s: float, vs: VehicleState, limits: MotionLimits) -> Setpoint:
+    def _rtl(self, now_s: float, vs: VehicleState) -> Setpoint:
         phase = self._rtl_phase
         alt_rad = self._p("NAV_MC_ALT_RAD")
         if phase is _RtlPhase.CLIMB:

@@ -11,11 +11,14 @@ from __future__ import annotations
 import math
 import struct
 import threading
-from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import TYPE_CHECKING
 
 from sitl.autopilot.errors import ParamError
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator, Mapping
 
 __all__ = ["PARAM_SPECS", "ParamSpec", "ParamStore", "ParamType"]
 

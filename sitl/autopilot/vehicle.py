@@ -21,9 +21,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
 
 __all__ = [
     "GRAVITY_M_S2",
@@ -275,7 +278,7 @@ class Multirotor:
         self._integral = np.clip(self._integral, -lim, lim)
         return acc_sp
 
-    def _yaw_step(self, sp: Setpoint, limits: MotionLimits, dt_s: float) -> float:
+    def _yaw_step(self, sp: Setpoint, limits: MotionLimits) -> float:
         if math.isfinite(sp.yaw_rad):
             rate = self.config.gains.yaw_p * wrap_pi(sp.yaw_rad - self._yaw)
         elif math.isfinite(sp.yaw_rate_rad_s):
@@ -302,7 +305,7 @@ class Multirotor:
         yaw_rate = 0.0
         if motors_on and setpoint is not None:
             acc_cmd = self._acceleration_setpoint(setpoint, limits, dt_s)
-            yaw_rate = self._yaw_step(setpoint, limits, dt_s)
+            yaw_rate = self._yaw_step(setpoint, limits)
         elif motors_on:
             acc_cmd = np.array([0.0, 0.0, 0.5 * GRAVITY_M_S2])  # idle: less thrust than weight
         else:
