@@ -1,7 +1,7 @@
 """MAV_CMD commands of the mock autopilot: COMMAND_LONG and COMMAND_INT, ACKed as PX4 does.
 
 Arming, take-off, modes, reposition, speed, home, message intervals and requests; the commander
-(:class:`sitl.autopilot.modes.Commander`) decides what the vehicle does. Every command for this
+(:class:`sitl.autopilot.commander.Commander`) decides what the vehicle does. Every command for this
 autopilot gets one COMMAND_ACK on the link it came on; what a command asks to be sent
 (MESSAGE_INTERVAL, a requested message) follows the ACK. An unknown command is UNSUPPORTED.
 """

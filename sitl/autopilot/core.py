@@ -13,8 +13,9 @@ import time
 from typing import TYPE_CHECKING, Any
 
 from mission.frames import NED, Geodetic, ned_to_geodetic
+from sitl.autopilot.commander import Commander
 from sitl.autopilot.faults import FaultInjector
-from sitl.autopilot.modes import Commander, Health
+from sitl.autopilot.modes import Health
 from sitl.autopilot.params import ParamStore
 from sitl.autopilot.vehicle import Multirotor
 

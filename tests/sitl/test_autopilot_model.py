@@ -21,7 +21,8 @@ from sitl.autopilot import (
     ParamStore,
     custom_mode_of,
 )
-from sitl.autopilot.modes import Commander, Health, LandedState, MavResult, mode_from_custom
+from sitl.autopilot.commander import Commander
+from sitl.autopilot.modes import Health, LandedState, MavResult, mode_from_custom
 from sitl.autopilot.vehicle import (
     GRAVITY_M_S2,
     MotionLimits,
