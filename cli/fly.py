@@ -5,6 +5,7 @@ around :func:`companion.app.fly`."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -155,7 +156,7 @@ def sim_renderer(config: FlightConfig, sim_field: SimField) -> SimRenderer:
 
 
 def _fly_and_report(command: str, config: FlightConfig, url: str, sim_field: SimField | None,
-                    quiet: bool) -> int:
+                    quiet: bool, *, telemetry_on: bool = True) -> int:
     """Fly with a progress line, then print the summary; a companion error exits 1."""
     from companion.app import fly
 
@@ -164,7 +165,7 @@ def _fly_and_report(command: str, config: FlightConfig, url: str, sim_field: Sim
     truth = None if sim_field is None else sim_field.truth_grid()
     try:
         summary, path = asyncio.run(fly(config, url, renderer=renderer, truth=truth,
-                                        progress=progress))
+                                        progress=progress, telemetry_on=telemetry_on))
     except CompanionError as exc:
         progress.done()
         print(f"weedscout {command}: error: {exc}", file=sys.stderr)
@@ -240,7 +241,9 @@ def _run_sitl(args: argparse.Namespace) -> int:
     params = {"COM_OF_LOSS_T": 1.0, "RTL_RETURN_ALT": 12.0, "RTL_DESCEND_ALT": 8.0}
     mock = MockAutopilot(AutopilotConfig(home=DEFAULT_HOME, links=(link,), params=params,
                                          seed=args.seed))
-    with mock:
+    with contextlib.ExitStack() as stack:
+        config, telemetry_on, note = _sitl_telemetry(config, user, stack)
+        stack.enter_context(mock)
         address = mock.link_address("api")
         assert address is not None
         url = f"udpout://127.0.0.1:{address[1]}"
@@ -248,4 +251,31 @@ def _run_sitl(args: argparse.Namespace) -> int:
             print(f"mock PX4 autopilot on {url}; {sim_field.n_weeds} AprilTag weeds on a "
                   f"{config.planning.field.width_m:g} x {config.planning.field.height_m:g} m "
                   f"field; {config.mission.budget_s:g} s survey", file=sys.stderr)
-        return _fly_and_report("sitl", config, url, sim_field, args.quiet)
+            print(note, file=sys.stderr)
+        return _fly_and_report("sitl", config, url, sim_field, args.quiet,
+                               telemetry_on=telemetry_on)
+
+
+def _sitl_telemetry(config: FlightConfig, user: dict[str, Any] | None,
+                    stack: contextlib.ExitStack) -> tuple[FlightConfig, bool, str]:
+    """Where ``weedscout sitl`` sends its telemetry: the user's ``[telemetry]`` if the file has
+    one, else a private mosquitto on a free port (stopped at the end), else nowhere. Returns the
+    configuration, whether telemetry is on, and the line that says which."""
+    if user and "telemetry" in user:
+        t = config.telemetry
+        return config, True, f"MQTT telemetry to {t.host}:{t.port} (the configuration's)"
+    from cli.broker import find_mosquitto, private_broker
+
+    binary = find_mosquitto()
+    if binary is None:
+        return config, False, ("telemetry off: mosquitto is not installed (apt-get install "
+                               "mosquitto for a live MQTT feed)")
+    try:
+        port = stack.enter_context(private_broker(binary))
+    except (OSError, RuntimeError) as exc:
+        return config, False, f"telemetry off: {exc}"
+    config = flight_config_from_dict(merge_tables(config.raw, {
+        "telemetry": {"host": "127.0.0.1", "port": port}}))
+    t = config.telemetry
+    return config, True, (f"MQTT telemetry on a private broker at 127.0.0.1:{port}, topics "
+                          f"{t.prefix}/{t.vehicle_id}/# (stopped at the end)")

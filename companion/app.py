@@ -13,7 +13,7 @@ from companion.autopilot import MavsdkAutopilot
 from companion.camera import open_camera
 from companion.classifier import load_classifier
 from companion.flight import Flight, FlightSummary
-from companion.mqtt import MqttTelemetry
+from companion.mqtt import MqttTelemetry, NullTelemetry
 from companion.records import MissionRecords
 
 if TYPE_CHECKING:
@@ -38,6 +38,7 @@ async def fly(
     truth: NDArray[np.bool_] | None = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
     mission_id: str | None = None,
+    telemetry_on: bool = True,
 ) -> tuple[FlightSummary, Path]:
     """Fly one survey with ``config`` on the vehicle at ``url``; the summary and records path.
 
@@ -54,7 +55,8 @@ async def fly(
         records = MissionRecords(config.records.directory, mission_id or "survey",
                                  config=config.raw, frame=frame,
                                  save_frames=config.records.save_frames)
-        async with MqttTelemetry(config.telemetry) as telemetry:
+        sink = MqttTelemetry(config.telemetry) if telemetry_on else NullTelemetry()
+        async with sink as telemetry:
             flight = Flight(
                 config, autopilot, camera, classifier, telemetry, records, frame, polygon,
                 on_progress=progress, truth=truth,
