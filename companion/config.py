@@ -294,7 +294,7 @@ class ServiceConfig:
 # telemetry and safety come from their own modules.
 def _companion_tables() -> dict[str, type]:
     from companion.camera import CameraConfig
-    from companion.mqtt.telemetry import TelemetryConfig
+    from companion.mqtt.config import TelemetryConfig
     from companion.safety import SafetyConfig
 
     return {

@@ -47,7 +47,7 @@ from companion.interfaces import (
     TelemetrySink,
     VehiclePose,
 )
-from companion.mqtt import telemetry as topics
+from companion import mqtt as topics
 from companion.records import MissionRecords
 from companion.replanner import (
     LeadEstimator,

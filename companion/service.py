@@ -41,7 +41,7 @@ from companion.config import FlightConfig, RestartAction
 from companion.errors import CompanionError, VehicleError
 from companion.flight import Flight
 from companion.interfaces import FrameRenderer
-from companion.mqtt import MqttCommandListener, MqttTelemetry
+from companion.mqtt import MqttCommandListener, MqttSession, MqttTelemetry
 from companion.records import MissionRecords, load_checkpoint
 
 __all__ = ["ControlServer", "Service", "find_interrupted", "notify", "send_control"]
@@ -267,13 +267,22 @@ class Service:
         async with contextlib.AsyncExitStack() as stack:
             stack.push_async_callback(camera.close)
             stack.push_async_callback(autopilot.close)
-            telemetry = await stack.enter_async_context(MqttTelemetry(cfg.telemetry))
+            # One broker connection for the telemetry and the commands: both attach to the
+            # session before it is entered, and leave it before it disconnects.
+            session = MqttSession(cfg.telemetry)
+            telemetry = MqttTelemetry(cfg.telemetry, session=session)
+            listener = (MqttCommandListener(cfg.telemetry, session=session)
+                        if cfg.service.mqtt_commands else None)
+            await stack.enter_async_context(session)
+            await stack.enter_async_context(telemetry)
+            if listener is not None:
+                await stack.enter_async_context(listener)
             control = ControlServer(Path(cfg.service.control_socket), self.handle)
             await stack.enter_async_context(control)
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._watchdog(), name="systemd-watchdog")
-                if cfg.service.mqtt_commands:
-                    tg.create_task(self._mqtt_commands(), name="mqtt-commands")
+                if listener is not None:
+                    tg.create_task(self._mqtt_commands(listener), name="mqtt-commands")
                 await self._connect(autopilot)
                 frame, polygon = await field_on_ground(autopilot, cfg)
                 resume = await self._after_restart(autopilot)
@@ -373,12 +382,11 @@ class Service:
                 self._start.set()
             was = status.flight_mode
 
-    async def _mqtt_commands(self) -> None:
-        async with MqttCommandListener(self.config.telemetry) as listener:
-            while True:
-                command = await listener.get()
-                reply = self.handle(command.command, command.reason or "mqtt")
-                log.info("mqtt command %s: %s", command.command, reply)
+    async def _mqtt_commands(self, listener: MqttCommandListener) -> None:
+        while True:
+            command = await listener.get()
+            reply = self.handle(command.command, command.reason or "mqtt")
+            log.info("mqtt command %s: %s", command.command, reply)
 
     async def _watchdog(self) -> None:
         period = watchdog_period_s()

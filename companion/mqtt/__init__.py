@@ -1,5 +1,6 @@
-"""MQTT on the vehicle: telemetry out, operator commands in."""
+"""MQTT on the vehicle: one session to the broker, telemetry out over it, operator commands in."""
 
+from companion.jsonable import encode_json, jsonable, utc_iso
 from companion.mqtt.commands import (
     COMMANDS,
     MAX_ID_CHARS,
@@ -11,11 +12,33 @@ from companion.mqtt.commands import (
     CommandCheck,
     CommandError,
     CommandName,
-    MqttCommandListener,
     ack_payload,
     parse_command,
 )
+from companion.mqtt.config import (
+    TelemetryConfig,
+    mqtt_password,
+    telemetry_config_from_dict,
+    tls_context,
+)
+from companion.mqtt.listener import MqttCommandListener
+from companion.mqtt.mapimage import RDYLGN_R_TABLE, MapImagePublisher, map_png, rdylgn_r_table
+from companion.mqtt.payloads import (
+    detections_payload,
+    event_payload,
+    plan_payload,
+    progress_payload,
+    state_payload,
+    status_payload,
+)
+from companion.mqtt.session import Backoff, MqttSession, SessionUser, SubscriptionRefusedError
 from companion.mqtt.telemetry import (
+    MqttTelemetry,
+    NullTelemetry,
+    RecordedMessage,
+    RecordingTelemetry,
+)
+from companion.mqtt.topics import (
     RETAINED_TOPICS,
     TOPIC_DETECTIONS,
     TOPIC_EVENTS,
@@ -25,25 +48,7 @@ from companion.mqtt.telemetry import (
     TOPIC_STATE,
     TOPIC_STATUS,
     TOPICS,
-    MapImagePublisher,
-    MqttTelemetry,
-    NullTelemetry,
-    RecordedMessage,
-    RecordingTelemetry,
-    TelemetryConfig,
-    detections_payload,
-    encode_json,
-    event_payload,
-    jsonable,
-    map_png,
-    mqtt_password,
-    plan_payload,
-    progress_payload,
-    state_payload,
-    status_payload,
-    telemetry_config_from_dict,
-    tls_context,
-    utc_iso,
+    TopicSpec,
 )
 
 __all__ = [
@@ -51,6 +56,7 @@ __all__ = [
     "MAX_ID_CHARS",
     "MAX_PAYLOAD_BYTES",
     "MAX_REASON_CHARS",
+    "RDYLGN_R_TABLE",
     "RETAINED_TOPICS",
     "TOPICS",
     "TOPIC_COMMAND",
@@ -62,17 +68,22 @@ __all__ = [
     "TOPIC_PROGRESS",
     "TOPIC_STATE",
     "TOPIC_STATUS",
+    "Backoff",
     "Command",
     "CommandCheck",
     "CommandError",
     "CommandName",
     "MapImagePublisher",
     "MqttCommandListener",
+    "MqttSession",
     "MqttTelemetry",
     "NullTelemetry",
     "RecordedMessage",
     "RecordingTelemetry",
+    "SessionUser",
+    "SubscriptionRefusedError",
     "TelemetryConfig",
+    "TopicSpec",
     "ack_payload",
     "detections_payload",
     "encode_json",
@@ -83,6 +94,7 @@ __all__ = [
     "parse_command",
     "plan_payload",
     "progress_payload",
+    "rdylgn_r_table",
     "state_payload",
     "status_payload",
     "telemetry_config_from_dict",

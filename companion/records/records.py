@@ -48,7 +48,8 @@ import numpy as np
 
 from companion.errors import RecordsError
 from companion.interfaces import CameraFrame, Detection, VehiclePose
-from companion.mqtt.telemetry import encode_json, event_payload, jsonable, map_png, utc_iso
+from companion.jsonable import encode_json, jsonable, utc_iso
+from companion.mqtt import event_payload, map_png
 from mission.field import Field
 from mission.frames import FieldFrame, Geodetic
 from mission.map import MapConfig, WeedMap
