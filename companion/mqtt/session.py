@@ -39,6 +39,9 @@ Sleep = Callable[[float], Awaitable[Any]]
 
 #: Each wait is shortened by a random fraction of up to this much.
 JITTER: Final = 0.5
+#: Messages received for a user and not yet handled by it; beyond, the session stops reading
+#: from the broker until the user catches up (back-pressure: a command is never dropped here).
+INBOX_SIZE: Final = 64
 
 
 class SubscriptionRefusedError(Exception):
@@ -150,6 +153,7 @@ class MqttSession:
         self._closing = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self._serving: list[asyncio.Task[None]] = []
+        self._reached = False  # whether the current connection got to serving its users
         self._tls: ssl.SSLContext | None = None
         self._password: str | None = None
         self.delays_s: list[float] = []  # the waits so far (the last 100), for tests and logs
@@ -257,12 +261,12 @@ class MqttSession:
 
     async def _run(self) -> None:
         while not self._closing.is_set():
-            reached = False
+            self._reached = False
             try:
                 self._set_phase("connecting")
-                reached = await self._connection()
+                await self._connection()
             except Exception as exc:  # noqa: BLE001 - every failure means: connect again
-                self._failed(exc, reached)
+                self._failed(exc, self._reached)
             finally:
                 for user in self.users:
                     user.on_disconnected()
@@ -297,7 +301,7 @@ class MqttSession:
         missing = "; ".join(u.while_down for u in self.users) or "nothing uses the session"
         _log.log(
             level, "mqtt: %s at %s:%d as %r (%s); %s until it works; retrying with backoff "
-            "from %.1f s up to %.1f s", "lost the broker" if reached else "cannot use the broker",
+            "from %g s up to %g s", "lost the broker" if reached else "cannot use the broker",
             cfg.host, cfg.port, cfg.username, exc, missing, self.backoff.initial_s,
             self.backoff.cap_s,
         )
@@ -319,9 +323,9 @@ class MqttSession:
             logger=_mqtt_log,
         )
 
-    async def _connection(self) -> bool:
+    async def _connection(self) -> None:
         """One connection: subscribe, tell the users, serve them until it drops (raises) or the
-        session closes; whether it got to serving."""
+        session closes."""
         entered = False
         client = self._client()
         try:
@@ -337,16 +341,17 @@ class MqttSession:
                 for user in users:
                     await user.on_connected(client)
                 if self._closing.is_set():
-                    return False
+                    return
                 retries = self.backoff.failures
                 self.backoff.reset()
+                self._reached = True
                 self._set_phase("connected")
                 _log.info("mqtt: connected to %s:%d as %s for %s%s", self.config.host,
                           self.config.port, self.client_id,
                           ", ".join(u.name for u in users) or "nobody",
-                          f" after {retries} failed attempts" if retries else "")
+                          f" after {retries} {'retry' if retries == 1 else 'retries'}"
+                          if retries else "")
                 await self._serve(client, users)
-                return True
         except aiomqtt.MqttError:
             if not entered:
                 self._counts["connect_failures"] += 1
@@ -357,12 +362,19 @@ class MqttSession:
             raise
 
     async def _serve(self, client: aiomqtt.Client, users: tuple[SessionUser, ...]) -> None:
-        """The message loop and each user's ``serve``, until one raises (the connection failed;
-        the others are cancelled) or the session closes (:meth:`aclose` cancels them all)."""
+        """The message loop, a delivery task per subscribed user and each user's ``serve``,
+        until one raises (the connection failed; the others are cancelled) or the session closes
+        (:meth:`aclose` cancels them all)."""
+        inboxes = {id(user): asyncio.Queue[aiomqtt.Message](INBOX_SIZE)
+                   for user in users if user.subscriptions}
         try:
             async with asyncio.TaskGroup() as group:
                 self._serving = [
-                    group.create_task(self._receive(client), name="mqtt-session-receive"),
+                    group.create_task(self._receive(client, inboxes),
+                                      name="mqtt-session-receive"),
+                    *(group.create_task(self._deliver(user, client, inboxes[id(user)]),
+                                        name=f"mqtt-session-{user.name}-messages")
+                      for user in users if id(user) in inboxes),
                     *(group.create_task(user.serve(client), name=f"mqtt-session-{user.name}")
                       for user in users),
                 ]
@@ -372,16 +384,30 @@ class MqttSession:
         finally:
             self._serving = []
 
-    async def _receive(self, client: aiomqtt.Client) -> None:
-        """Hand each message to the users subscribed to it; raises ``MqttError`` when the
-        connection drops (also when nothing arrives: that is how a drop is noticed)."""
+    async def _receive(
+        self, client: aiomqtt.Client, inboxes: dict[int, asyncio.Queue[aiomqtt.Message]]
+    ) -> None:
+        """Put each message in the inbox of the user subscribed to it; raises ``MqttError`` when
+        the connection drops (also when nothing arrives: that is how a drop is noticed, even
+        while a user still waits for the broker to acknowledge its answer)."""
         async for message in client.messages:
             for user in self.users:
-                if any(message.topic.matches(topic) for topic, _ in user.subscriptions):
-                    await user.on_message(client, message)
+                inbox = inboxes.get(id(user))
+                if inbox is not None and any(message.topic.matches(topic)
+                                             for topic, _ in user.subscriptions):
+                    await inbox.put(message)  # a full inbox holds the loop back: never drops
                     break
             else:
                 _log.debug("mqtt: ignoring a message on %s", message.topic)
+
+    @staticmethod
+    async def _deliver(
+        user: SessionUser, client: aiomqtt.Client, inbox: asyncio.Queue[aiomqtt.Message]
+    ) -> None:
+        """Hand ``user`` its messages one at a time, in the order they arrived."""
+        while True:
+            message = await inbox.get()
+            await user.on_message(client, message)
 
 
 def _check_granted(granted: object, topic: str) -> None:

@@ -13,6 +13,7 @@ import json
 import math
 import os
 import re
+import subprocess
 import sys
 import threading
 from collections.abc import AsyncIterator, Callable
@@ -28,6 +29,7 @@ from PIL import Image
 from companion.errors import FlightConfigError
 from companion.interfaces import Detection, TelemetrySink, VehiclePose, VehicleStatus
 from companion.mqtt import (
+    RDYLGN_R_TABLE,
     TOPICS,
     MapImagePublisher,
     MqttTelemetry,
@@ -559,6 +561,46 @@ def test_map_png_is_north_up_with_its_geometry() -> None:
     assert bottom_left[1] > bottom_left[0]  # green: no weed, south-west
     assert float(image.text["resolution_m"]) == 0.5
     assert float(image.text["origin_lat_deg"]) == FRAME.origin.lat_deg
+
+
+def test_the_map_colours_are_matplotlibs_rdylgn_r() -> None:
+    """The colour table against matplotlib's own (to 1/255), and a whole image against what
+    ``matplotlib.image.imsave`` wrote before map_png did without it (to one level)."""
+    matplotlib = pytest.importorskip("matplotlib")
+    import matplotlib.image
+
+    reference = matplotlib.colormaps["RdYlGn_r"](np.linspace(0.0, 1.0, 256))[:, :3]
+    assert RDYLGN_R_TABLE.shape == (256, 3)
+    assert np.abs(RDYLGN_R_TABLE - reference).max() <= 1 / 255
+    assert np.round(RDYLGN_R_TABLE[[0, -1]] * 255).tolist() == [[0, 104, 55], [165, 0, 38]]
+
+    wmap = sample_map()
+    wmap.log_odds[:] = np.random.default_rng(7).normal(0.0, 3.0, wmap.log_odds.shape)
+    wmap.log_odds[0, :3] = [-np.inf, 0.0, np.inf]  # p = 0, 0.5 and 1 exactly
+    ours = np.asarray(Image.open(io.BytesIO(map_png(wmap, scale_px=3))))
+    scaled = np.repeat(np.repeat(wmap.probabilities(), 3, axis=0), 3, axis=1)
+    buffer = io.BytesIO()
+    matplotlib.image.imsave(buffer, scaled, vmin=0.0, vmax=1.0, cmap="RdYlGn_r", origin="lower",
+                            format="png")
+    theirs = np.asarray(Image.open(buffer))
+    assert ours.shape == theirs.shape == (*scaled.shape, 4)
+    assert np.abs(ours.astype(int) - theirs.astype(int)).max() <= 1
+
+
+def test_the_mqtt_package_renders_maps_without_matplotlib() -> None:
+    code = (
+        "import sys\n"
+        "from companion.mqtt import map_png\n"
+        "from mission.field import Field\n"
+        "from mission.map import WeedMap\n"
+        "assert map_png(WeedMap(Field(4.0, 2.0, 0.5))).startswith(b'\\x89PNG')\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib'))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
+                            text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(REPO)},
+                            check=False)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"
 
 
 def test_recording_and_null_sinks() -> None:
