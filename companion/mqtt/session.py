@@ -153,6 +153,7 @@ class MqttSession:
         self._closing = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self._serving: list[asyncio.Task[None]] = []
+        self._user_tasks: dict[int, list[asyncio.Task[None]]] = {}
         self._reached = False  # whether the current connection got to serving its users
         self._tls: ssl.SSLContext | None = None
         self._password: str | None = None
@@ -168,10 +169,13 @@ class MqttSession:
             self._users.append(user)
 
     def detach(self, user: SessionUser) -> None:
-        """Remove a user: no more calls, no more messages, its subscriptions not made again (a
-        message still arriving on them is ignored)."""
+        """Remove a user: its ``serve`` and deliveries on this connection are cancelled, no more
+        calls, no more messages, its subscriptions not made again (a message still arriving on
+        them is ignored)."""
         with contextlib.suppress(ValueError):
             self._users.remove(user)
+        for task in self._user_tasks.pop(id(user), []):
+            task.cancel()
 
     @property
     def users(self) -> tuple[SessionUser, ...]:
@@ -369,20 +373,23 @@ class MqttSession:
                    for user in users if user.subscriptions}
         try:
             async with asyncio.TaskGroup() as group:
-                self._serving = [
-                    group.create_task(self._receive(client, inboxes),
-                                      name="mqtt-session-receive"),
-                    *(group.create_task(self._deliver(user, client, inboxes[id(user)]),
-                                        name=f"mqtt-session-{user.name}-messages")
-                      for user in users if id(user) in inboxes),
-                    *(group.create_task(user.serve(client), name=f"mqtt-session-{user.name}")
-                      for user in users),
-                ]
+                self._serving = [group.create_task(self._receive(client, inboxes),
+                                                   name="mqtt-session-receive")]
+                for user in users:
+                    tasks = [group.create_task(user.serve(client),
+                                               name=f"mqtt-session-{user.name}")]
+                    if id(user) in inboxes:
+                        tasks.append(group.create_task(
+                            self._deliver(user, client, inboxes[id(user)]),
+                            name=f"mqtt-session-{user.name}-messages"))
+                    self._user_tasks[id(user)] = tasks
+                    self._serving += tasks
                 if self._closing.is_set():
                     for task in self._serving:
                         task.cancel()
         finally:
             self._serving = []
+            self._user_tasks = {}
 
     async def _receive(
         self, client: aiomqtt.Client, inboxes: dict[int, asyncio.Queue[aiomqtt.Message]]

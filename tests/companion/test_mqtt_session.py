@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import re
-from collections.abc import Callable
 from typing import Any
 
 import aiomqtt
@@ -44,15 +43,6 @@ def _vehicle_connects(broker: MosquittoBroker) -> list[str]:
     """The client ids of the vehicle's connections in the broker's log (``weedscout-...``)."""
     text = broker.log_path.read_text(encoding="utf-8", errors="replace")
     return re.findall(r"New client connected from \S+ as (weedscout-\S+) ", text)
-
-
-async def _wait_until(condition: Callable[[], bool], what: str, state: Callable[[], Any]) -> None:
-    try:
-        async with asyncio.timeout(WAIT_S):
-            while not condition():
-                await asyncio.sleep(0.02)  # polling a condition under a deadline
-    except TimeoutError:
-        pytest.fail(f"no {what} within {WAIT_S} s: {state()}")
 
 
 async def _send(broker: MosquittoBroker, command: Command) -> None:
@@ -129,9 +119,10 @@ async def test_after_the_broker_restarts_the_command_topic_is_subscribed_again(
 
         # A restarted broker (persistence off) has forgotten every subscription: the command
         # only arrives if the session subscribed again on its new connection.
-        mosquitto.restart()
-        await _wait_until(lambda: session.stats()["reconnects"] >= 1 and listener.subscribed,
-                          "reconnection with the subscription", session.stats)
+        mosquitto.restart()  # blocks the loop: the session notices the drop only afterwards
+        assert await session.wait_for_phase(lambda phase: phase != "connected", WAIT_S)
+        assert await listener.wait_subscribed(WAIT_S), session.stats()
+        assert session.stats()["reconnects"] == 1
         await _send(mosquitto, Command("abort", "r-2"))
         assert (await _next(listener)).id == "r-2"
         async with subscribed(mosquitto, "weedscout/uav1/state") as sub:
@@ -139,6 +130,27 @@ async def test_after_the_broker_restarts_the_command_topic_is_subscribed_again(
             await sub.wait_for("weedscout/uav1/state")
         assert _vehicle_connects(mosquitto) == [session.client_id] * 2
         assert listener.stats()["connections"] == telemetry.stats()["connections"] == 2
+
+
+async def test_a_user_leaving_a_shared_session_leaves_the_other_connected(
+    mosquitto: MosquittoBroker,
+) -> None:
+    config = config_for(mosquitto)
+    session = MqttSession(config)
+    telemetry = MqttTelemetry(config, session=session)
+    listener = MqttCommandListener(config, session=session)
+    async with subscribed(mosquitto, "weedscout/uav1/status") as sub, session, listener:
+        async with telemetry:
+            assert await listener.wait_subscribed(WAIT_S)
+        (closed,) = await sub.wait_for("weedscout/uav1/status",
+                                       lambda m: _json(m)["state"] == "offline")
+        assert _json(closed)["reason"] == "closed"
+        assert session.users == (listener,)
+        telemetry.publish("state", {"late": True})  # after its close: queued, never sent
+        await _send(mosquitto, Command("pause", "left-1"))
+        assert (await _next(listener)).id == "left-1"
+        assert session.stats()["connections"] == 1
+    assert telemetry.stats()["published"] == 0
 
 
 # --- the backoff ------------------------------------------------------------------------------

@@ -567,7 +567,7 @@ def test_the_map_colours_are_matplotlibs_rdylgn_r() -> None:
     """The colour table against matplotlib's own (to 1/255), and a whole image against what
     ``matplotlib.image.imsave`` wrote before map_png did without it (to one level)."""
     matplotlib = pytest.importorskip("matplotlib")
-    import matplotlib.image
+    imsave = pytest.importorskip("matplotlib.image").imsave
 
     reference = matplotlib.colormaps["RdYlGn_r"](np.linspace(0.0, 1.0, 256))[:, :3]
     assert RDYLGN_R_TABLE.shape == (256, 3)
@@ -580,8 +580,7 @@ def test_the_map_colours_are_matplotlibs_rdylgn_r() -> None:
     ours = np.asarray(Image.open(io.BytesIO(map_png(wmap, scale_px=3))))
     scaled = np.repeat(np.repeat(wmap.probabilities(), 3, axis=0), 3, axis=1)
     buffer = io.BytesIO()
-    matplotlib.image.imsave(buffer, scaled, vmin=0.0, vmax=1.0, cmap="RdYlGn_r", origin="lower",
-                            format="png")
+    imsave(buffer, scaled, vmin=0.0, vmax=1.0, cmap="RdYlGn_r", origin="lower", format="png")
     theirs = np.asarray(Image.open(buffer))
     assert ours.shape == theirs.shape == (*scaled.shape, 4)
     assert np.abs(ours.astype(int) - theirs.astype(int)).max() <= 1
