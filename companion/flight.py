@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from companion import mqtt as topics
 from companion.config import EndAction, FlightConfig
 from companion.errors import CameraError, CompanionError, VehicleError
 from companion.interfaces import (
@@ -47,7 +48,6 @@ from companion.interfaces import (
     TelemetrySink,
     VehiclePose,
 )
-from companion import mqtt as topics
 from companion.records import MissionRecords
 from companion.replanner import (
     LeadEstimator,

@@ -157,7 +157,6 @@ class MqttSession:
         self._reached = False  # whether the current connection got to serving its users
         self._tls: ssl.SSLContext | None = None
         self._password: str | None = None
-        self.delays_s: list[float] = []  # the waits so far (the last 100), for tests and logs
 
     # --- users --------------------------------------------------------------------------------
 
@@ -277,9 +276,7 @@ class MqttSession:
             if self._closing.is_set():
                 return
             self._set_phase("waiting")
-            delay = self.backoff.next_delay_s()
-            self.delays_s = [*self.delays_s[-99:], delay]
-            await self._wait(delay)
+            await self._wait(self.backoff.next_delay_s())
 
     async def _wait(self, delay_s: float) -> None:
         """Sleep ``delay_s`` unless the session closes first."""
