@@ -35,6 +35,7 @@ from companion.mqtt import (
     Command,
     CommandError,
     MqttCommandListener,
+    MqttSession,
     MqttTelemetry,
     TelemetryConfig,
     mqtt_password,
@@ -190,6 +191,35 @@ async def test_the_sink_publishes_over_tls_with_a_password_file_and_the_operator
     assert operator.json_on("weedscout/uav1/state") == [{"topic": "state"}]
     assert operator.json_on("weedscout/uav1/status")[0]["state"] == "online"
     assert sink.stats()["connect_failures"] == 0
+
+
+async def test_one_authenticated_session_carries_the_telemetry_and_the_commands(
+    secure_mosquitto: SecureBroker,
+) -> None:
+    """The vehicle's user, over TLS with its password file, on one connection: the ACL lets it
+    publish its telemetry and acknowledgements and read its command topic."""
+    broker = secure_mosquitto
+    config = broker.telemetry_config("uav1", map_image_period_s=None)
+    session = MqttSession(config)
+    telemetry = MqttTelemetry(config, session=session)
+    listener = MqttCommandListener(config, session=session)
+    async with (
+        subscriber(broker, "operator", "weedscout/uav1/state", ACK_TOPIC) as operator,
+        session, telemetry, listener,
+    ):
+        await subscribed(listener, broker)
+        telemetry.publish("state", {"n": 1})
+        await publish_as(broker, "operator", COMMAND_TOPIC, Command("start", "s-1").to_json())
+        assert await next_command(listener) == Command("start", "s-1")
+        await operator.wait_for(lambda: bool(operator.on("weedscout/uav1/state"))
+                                and bool(operator.on(ACK_TOPIC)), "state and acknowledgement")
+        stats = session.stats()
+    assert operator.json_on("weedscout/uav1/state") == [{"n": 1}]
+    assert operator.json_on(ACK_TOPIC)[0]["accepted"] is True
+    assert stats == {"connections": 1, "reconnects": 0, "connect_failures": 0, "connected": 1}
+    connected = re.findall(r"New client connected from \S+ as (\S+) \(p\d+, c1, k\d+, u'uav1'\)",
+                           broker.log_path.read_text(encoding="utf-8", errors="replace"))
+    assert connected == [session.client_id]
 
 
 @pytest.mark.parametrize(
