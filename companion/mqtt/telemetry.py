@@ -5,9 +5,10 @@ implement it:
 
 - :class:`MqttTelemetry` -- the real one. It publishes over a
   :class:`~companion.mqtt.session.MqttSession` (its own, or one it shares with the command
-  listener), which connects and reconnects forever while the broker is down or after it dies. ``publish`` never blocks and
-  never raises: it encodes the payload and enqueues it; when the queue is full the oldest
-  message is dropped and counted (the overflow policy of the house: telemetry drops and counts).
+  listener), which connects and reconnects forever while the broker is down or after it dies.
+  ``publish`` never blocks and never raises: it encodes the payload and enqueues it; when the
+  queue is full the oldest message is dropped and counted (the overflow policy of the house:
+  telemetry drops and counts).
 - :class:`NullTelemetry` -- telemetry off: discards everything, counts what it was offered.
 - :class:`RecordingTelemetry` -- keeps every message in memory, for tests.
 
