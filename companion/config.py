@@ -27,6 +27,10 @@ from mission.frames import NED, FieldFrame, Geodetic, geodetic_to_ned_array, ned
 if TYPE_CHECKING:
     from pathlib import Path
 
+    from companion.camera import CameraConfig
+    from companion.mqtt import TelemetryConfig
+    from companion.safety import SafetyConfig
+
 __all__ = [
     "ClassifierConfig",
     "EndAction",
@@ -324,11 +328,11 @@ class FlightConfig:
     vehicle: VehicleLinkConfig
     setpoints: SetpointConfig
     replanning: ReplanningConfig
-    camera: Any
-    classifier: Any
-    telemetry: Any
+    camera: CameraConfig
+    classifier: ClassifierConfig
+    telemetry: TelemetryConfig
     records: RecordsConfig
-    safety: Any
+    safety: SafetyConfig
     service: ServiceConfig
     raw: dict[str, Any] = dataclasses.field(default_factory=dict, compare=False, repr=False)
 

@@ -28,10 +28,7 @@ import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import numpy as np
-from numpy.typing import NDArray
+from typing import TYPE_CHECKING, Any
 
 from companion.app import field_on_ground
 from companion.autopilot import MavsdkAutopilot
@@ -40,9 +37,18 @@ from companion.classifier import load_classifier
 from companion.config import FlightConfig, RestartAction
 from companion.errors import CompanionError, VehicleError
 from companion.flight import Flight
-from companion.interfaces import FrameRenderer
 from companion.mqtt import MqttCommandListener, MqttSession, MqttTelemetry
 from companion.records import MissionRecords, load_checkpoint
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from companion.interfaces import Autopilot, Camera, Classifier, FrameRenderer, TelemetrySink
+    from mission.frames import FieldFrame
+    from mission.map import WeedMap
 
 __all__ = ["ControlServer", "Service", "find_interrupted", "notify", "send_control"]
 
@@ -150,7 +156,7 @@ class ControlServer:
     service's user and group can connect.
     """
 
-    def __init__(self, path: Path, handler: Any) -> None:
+    def __init__(self, path: Path, handler: Callable[[str, str], dict[str, Any]]) -> None:
         self.path = path
         self.handler = handler
         self._server: asyncio.AbstractServer | None = None
@@ -222,14 +228,14 @@ class Service:
 
     def __init__(self, config: FlightConfig, url: str | None = None, *,
                  renderer: FrameRenderer | None = None, truth: NDArray[np.bool_] | None = None,
-                 clock: Any = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.config = config
         self.url = url or config.vehicle.url
         self.renderer = renderer
         self.truth = truth
         self.clock = clock
         self.state = "starting"
-        self.flight: Any = None
+        self.flight: Flight | None = None
         self._start = asyncio.Event()
         self.flights = 0
 
@@ -240,7 +246,8 @@ class Service:
 
     def handle(self, command: str, reason: str) -> dict[str, Any]:
         """A start / abort / pause / resume / status request, from any source."""
-        flying = self.flight is not None
+        flight = self.flight
+        flying = flight is not None
         if command == "status":
             return {"ok": True, "state": self.state}
         if command == "start":
@@ -250,10 +257,16 @@ class Service:
                 return {"ok": False, "state": self.state, "error": "not ready to start"}
             self._start.set()
             return {"ok": True, "state": "starting survey"}
-        if not flying:
+        if flight is None:
             return {"ok": False, "state": self.state, "error": f"no survey to {command}"}
-        getattr(self.flight, command)(reason) if command == "abort" else getattr(
-            self.flight, command)()
+        if command == "abort":
+            flight.abort(reason)
+        elif command == "pause":
+            flight.pause()
+        elif command == "resume":
+            flight.resume()
+        else:
+            return {"ok": False, "state": self.state, "error": f"unknown command {command!r}"}
         return {"ok": True, "state": self.state, "accepted": command}
 
     async def run(self) -> None:
@@ -299,7 +312,7 @@ class Service:
                                     resume)
                     resume = None
 
-    async def _connect(self, autopilot: Any) -> None:
+    async def _connect(self, autopilot: Autopilot) -> None:
         while True:
             self._status(f"connecting to {self.url}")
             try:
@@ -310,7 +323,7 @@ class Service:
                 log.warning("vehicle not ready: %s", exc)
                 await asyncio.sleep(self.config.service.reconnect_interval_s)
 
-    async def _after_restart(self, autopilot: Any) -> tuple[Any, float] | None:
+    async def _after_restart(self, autopilot: Autopilot) -> tuple[WeedMap, float] | None:
         """Handle a survey that was interrupted; the map and time to continue it with, if so."""
         found = find_interrupted(Path(self.config.records.directory))
         if found is None:
@@ -346,8 +359,10 @@ class Service:
             await autopilot.wait_landed(self.config.vehicle.land_timeout_s)
         return None
 
-    async def _fly(self, autopilot: Any, camera: Any, classifier: Any, telemetry: Any,
-                   frame: Any, polygon: Any, resume: tuple[Any, float] | None) -> None:
+    async def _fly(self, autopilot: Autopilot, camera: Camera, classifier: Classifier,
+                   telemetry: TelemetrySink, frame: FieldFrame,
+                   polygon: tuple[tuple[float, float], ...],
+                   resume: tuple[WeedMap, float] | None) -> None:
         cfg = self.config
         records = MissionRecords(cfg.records.directory, "survey", config=cfg.raw, frame=frame,
                                  save_frames=cfg.records.save_frames)
@@ -367,7 +382,7 @@ class Service:
             self.flight = None
             self.flights += 1
 
-    async def _trigger(self, autopilot: Any) -> None:
+    async def _trigger(self, autopilot: Autopilot) -> None:
         """Start when the pilot switches the flying vehicle into the trigger mode."""
         mode = self.config.service.trigger_mode
         if mode is None:
