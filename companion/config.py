@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 import tomllib
 from dataclasses import dataclass
 from enum import StrEnum
@@ -24,6 +23,7 @@ from mission.errors import ConfigError
 from mission.experiment import PlannerKind
 from mission.field import Field
 from mission.frames import NED, FieldFrame, Geodetic, geodetic_to_ned_array, ned_to_geodetic
+from mission.validate import positive
 
 __all__ = [
     "ClassifierConfig",
@@ -91,9 +91,7 @@ def load_mission_config(
 
 def _positive(section: str, obj: Any, *keys: str) -> None:
     for key in keys:
-        value = getattr(obj, key)
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise ConfigError(f"{section}.{key} must be > 0, got {value!r}")
+        positive(f"{section}.{key}", getattr(obj, key))
 
 
 @dataclass(frozen=True, slots=True)

@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from companion.errors import FlightConfigError
 from companion.interfaces import Setpoint, VehiclePose, VehicleStatus
 from mission.field import Field
+from mission.validate import finite_number
 
 __all__ = [
     "DEFAULT_FIELD_POLYGON_XY_M",
@@ -51,9 +52,7 @@ DEFAULT_FIELD_POLYGON_XY_M = _rectangle(Field().width_m, Field().height_m)
 
 
 def _finite(key: str, value: object, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise FlightConfigError(f"{key} must be a finite number of {unit}, got {value!r}")
-    return float(value)
+    return finite_number(key, value, unit, error=FlightConfigError)
 
 
 def _segments_cross(p: FloatArray, q: FloatArray, r: FloatArray, s: FloatArray) -> bool:

@@ -29,6 +29,7 @@ from mission.rigtree import RigTreeConfig
 from mission.sensor import SensorModel
 from mission.simulation import SimulationConfig
 from mission.trajectory import DynamicLimits, TrajectoryConfig
+from mission.validate import is_int, is_number
 
 __all__ = ["MissionConfig", "config_to_dict", "dataclass_from_table", "mission_config_from_dict"]
 
@@ -121,11 +122,11 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
             raise ConfigError(f"{key} must be true or false, got {value!r}")
         return value
     if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
+        if not is_int(value):
             raise ConfigError(f"{key} must be an integer, got {value!r}")
         return value
     if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if not is_number(value):
             raise ConfigError(f"{key} must be a number, got {value!r}")
         if not math.isfinite(value):
             raise ConfigError(f"{key} must be finite, got {value!r}")

@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mission.errors import ConfigError
+from mission.validate import finite_number
 
 __all__ = [
     "ECEF",
@@ -71,12 +72,6 @@ _E2 = WGS84_F * (2.0 - WGS84_F)  # first eccentricity squared
 _EP2 = _E2 / (1.0 - _E2)  # second eccentricity squared
 
 
-def _finite(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{name} must be a finite number, got {value!r}")
-    return float(value)
-
-
 @dataclass(frozen=True, slots=True)
 class Geodetic:
     """A WGS84 position: latitude and longitude in degrees, altitude in metres."""
@@ -86,9 +81,9 @@ class Geodetic:
     alt_amsl_m: float
 
     def __post_init__(self) -> None:
-        lat = _finite("geodetic.lat_deg", self.lat_deg)
-        lon = _finite("geodetic.lon_deg", self.lon_deg)
-        _finite("geodetic.alt_amsl_m", self.alt_amsl_m)
+        lat = finite_number("geodetic.lat_deg", self.lat_deg)
+        lon = finite_number("geodetic.lon_deg", self.lon_deg)
+        finite_number("geodetic.alt_amsl_m", self.alt_amsl_m)
         if not -90.0 <= lat <= 90.0:
             raise ConfigError(f"geodetic.lat_deg must be in [-90, 90], got {lat}")
         if not -180.0 <= lon <= 180.0:

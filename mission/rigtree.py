@@ -58,6 +58,7 @@ from mission.objectives import Gain, Prediction
 from mission.planner import Plan, PlanDiagnostics, measurement_times
 from mission.sensor import SensorModel
 from mission.trajectory import DynamicLimits, State, Trajectory, TrajectoryConfig, plan_trajectory
+from mission.validate import is_int, positive_number
 
 __all__ = ["Extension", "RigTree", "RigTreeConfig", "RigTreePlanner", "Vertex"]
 
@@ -65,14 +66,6 @@ Clock = Callable[[], float]
 
 #: Times closer than this (s) are the same time; positions closer than this (m) the same place.
 _EPS = 1e-9
-
-
-def _positive(key: str, value: object, unit: str, allow_zero: bool = False) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"rigtree.{key} must be a finite number of {unit}, got {value!r}")
-    if value < 0 or (value == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ConfigError(f"rigtree.{key} must be {bound} {unit}, got {value!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,21 +90,17 @@ class RigTreeConfig:
     prior_scan_altitude_m: float | None = 26.0
 
     def __post_init__(self) -> None:
-        _positive("max_step_m", self.max_step_m, "m")
-        _positive("near_radius_m", self.near_radius_m, "m")
-        _positive("prune_radius_m", self.prune_radius_m, "m", allow_zero=True)
-        if (
-            isinstance(self.iterations, bool)
-            or not isinstance(self.iterations, int)
-            or self.iterations < 1
-        ):
+        positive_number("rigtree.max_step_m", self.max_step_m, "m")
+        positive_number("rigtree.near_radius_m", self.near_radius_m, "m")
+        positive_number("rigtree.prune_radius_m", self.prune_radius_m, "m", allow_zero=True)
+        if not is_int(self.iterations) or self.iterations < 1:
             raise ConfigError(
                 f"rigtree.iterations must be an integer >= 1, got {self.iterations!r}"
             )
         if self.time_limit_s is not None:
-            _positive("time_limit_s", self.time_limit_s, "s")
+            positive_number("rigtree.time_limit_s", self.time_limit_s, "s")
         if self.prior_scan_altitude_m is not None:
-            _positive("prior_scan_altitude_m", self.prior_scan_altitude_m, "m")
+            positive_number("rigtree.prior_scan_altitude_m", self.prior_scan_altitude_m, "m")
 
 
 @dataclass(frozen=True, slots=True, eq=False)

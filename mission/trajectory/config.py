@@ -6,30 +6,16 @@ Keys are named ``limits.<field>`` and ``trajectory.<field>`` in error messages.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from mission.errors import ConfigError
+from mission.validate import int_in, positive_number
 
 __all__ = ["MAX_COEFFICIENTS", "DynamicLimits", "TrajectoryConfig"]
 
 #: Largest supported number of coefficients per segment (degree 15); beyond it the monomial basis
 #: is too badly conditioned to be worth it.
 MAX_COEFFICIENTS = 16
-
-
-def _positive_number(key: str, value: object, unit: str) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{key} must be a finite number of {unit}, got {value!r}")
-    if value <= 0:
-        raise ConfigError(f"{key} must be > 0 {unit}, got {value!r}")
-
-
-def _int_in(key: str, value: object, low: int, high: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(f"{key} must be an integer in [{low}, {high}], got {value!r}")
-    if not low <= value <= high:
-        raise ConfigError(f"{key} must be in [{low}, {high}], got {value}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,8 +26,8 @@ class DynamicLimits:
     accel_m_s2: float = 1.5
 
     def __post_init__(self) -> None:
-        _positive_number("limits.speed_m_s", self.speed_m_s, "m/s")
-        _positive_number("limits.accel_m_s2", self.accel_m_s2, "m/s^2")
+        positive_number("limits.speed_m_s", self.speed_m_s, "m/s")
+        positive_number("limits.accel_m_s2", self.accel_m_s2, "m/s^2")
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,9 +55,9 @@ class TrajectoryConfig:
     min_segment_time_s: float = 0.2
 
     def __post_init__(self) -> None:
-        _int_in("trajectory.derivative", self.derivative, 2, 6)
+        int_in("trajectory.derivative", self.derivative, 2, 6)
         low = 2 * self.derivative + 2
-        _int_in("trajectory.n_coefficients", self.n_coefficients, low, MAX_COEFFICIENTS)
+        int_in("trajectory.n_coefficients", self.n_coefficients, low, MAX_COEFFICIENTS)
         if self.n_coefficients % 2:
             raise ConfigError(
                 f"trajectory.n_coefficients must be even (in [{low}, {MAX_COEFFICIENTS}] for "
@@ -81,6 +67,6 @@ class TrajectoryConfig:
             raise ConfigError(
                 f"trajectory.end_at_rest must be true or false, got {self.end_at_rest!r}"
             )
-        _int_in("trajectory.max_stretch_iterations", self.max_stretch_iterations, 0, 1000)
-        _int_in("trajectory.samples_per_segment", self.samples_per_segment, 4, 1000)
-        _positive_number("trajectory.min_segment_time_s", self.min_segment_time_s, "s")
+        int_in("trajectory.max_stretch_iterations", self.max_stretch_iterations, 0, 1000)
+        int_in("trajectory.samples_per_segment", self.samples_per_segment, 4, 1000)
+        positive_number("trajectory.min_segment_time_s", self.min_segment_time_s, "s")

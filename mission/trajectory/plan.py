@@ -8,8 +8,6 @@ times until the samples are within the limits (:mod:`.timing`).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -26,6 +24,7 @@ from mission.trajectory.timing import (
 )
 from mission.trajectory.trajectory import Trajectory
 from mission.trajectory.vertices import State, as_waypoints, start_transition
+from mission.validate import is_real
 
 __all__ = ["hold_trajectory", "plan_trajectory"]
 
@@ -154,12 +153,7 @@ def _segment_peaks(
 def hold_trajectory(position: ArrayLike, duration_s: float) -> Trajectory:
     """Stay at ``position`` for ``duration_s`` (>= 0) seconds: one constant segment."""
     point = State.at_rest(position).position
-    if (
-        isinstance(duration_s, bool)
-        or not isinstance(duration_s, (int, float))
-        or not math.isfinite(duration_s)
-        or duration_s < 0.0
-    ):
+    if not is_real(duration_s) or duration_s < 0.0:
         raise ConfigError(f"hold duration_s must be a finite number >= 0 s, got {duration_s!r}")
     n_coefficients = _DEFAULT_CONFIG.n_coefficients
     coeffs = np.zeros((1, n_coefficients, 3), dtype=np.float64)

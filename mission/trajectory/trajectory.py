@@ -18,6 +18,7 @@ from mission.errors import ConfigError
 from mission.trajectory.polynomial import derivative_factors, evaluate
 from mission.trajectory.solver import trajectory_cost
 from mission.trajectory.vertices import State
+from mission.validate import is_int
 
 __all__ = ["Trajectory"]
 
@@ -124,7 +125,7 @@ class Trajectory:
 
         At a vertex time the value is that of the segment starting there (the right limit).
         """
-        if isinstance(order, bool) or not isinstance(order, int) or order < 0:
+        if not is_int(order) or order < 0:
             raise ConfigError(f"derivative order must be an integer >= 0, got {order!r}")
         segment, tau, inverse = self._locate(t)
         return evaluate(self.coefficients, segment, tau, inverse, order)
