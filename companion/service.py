@@ -42,7 +42,7 @@ from companion.errors import CompanionError, VehicleError
 from companion.flight import Flight
 from companion.interfaces import FrameRenderer
 from companion.mqtt import MqttCommandListener, MqttTelemetry
-from companion.records import MissionRecords, load_checkpoint
+from companion.records import MissionRecords, atomic_write, load_checkpoint
 
 __all__ = ["ControlServer", "Service", "find_interrupted", "notify", "send_control"]
 
@@ -136,11 +136,7 @@ def mark_interrupted(found: Interrupted, note: str) -> None:
     except (OSError, ValueError):
         summary = {}
     summary.update({"status": "interrupted", "complete": False, "reason": note})
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(summary, indent=1))
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write(path, json.dumps(summary, indent=1).encode("utf-8"))
 
 
 class ControlServer:

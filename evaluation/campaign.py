@@ -28,6 +28,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any, Protocol
 
+from companion.records import atomic_write
 from evaluation.errors import EvaluationError
 from evaluation.simulate import trial_record
 from mission.config import MissionConfig, config_to_dict
@@ -188,12 +189,7 @@ def write_trial(path: Path, record: dict[str, Any]) -> None:
     """Write ``record`` to ``path`` atomically (a reader or a resumed campaign never sees half a
     file): a temporary file beside it, flushed to disk, then renamed over."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with tmp.open("w", encoding="utf-8") as f:
-        json.dump(record, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write(path, json.dumps(record, indent=1).encode("utf-8"))
 
 
 @dataclass(frozen=True)

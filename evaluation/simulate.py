@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from companion.records import atomic_write
 from mission.config import MissionConfig, config_to_dict
 from mission.experiment import PlannerKind, Trial
 from mission.simulation import Sample
@@ -40,10 +40,7 @@ def write_record(out: Path, record: dict[str, Any]) -> Path:
     """Write ``out/record.json`` atomically (a reader never sees half a file)."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / "record.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=1), encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, json.dumps(record, indent=1).encode("utf-8"))
 
 
 def value_at(samples: list[Sample], key: str, t: float) -> float:

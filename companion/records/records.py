@@ -18,7 +18,11 @@ same directory, fsync it, ``os.replace`` it over the old one, fsync the director
 sees the old version or the new one, never half of either. The event log is append-only; each
 line goes out in one ``write`` call and is fsync'd before ``event`` returns, so a crash loses
 nothing that was logged. A line torn by a full disk is isolated (the next line starts on a fresh
-line) and :func:`read_events` skips it.
+line) and :func:`~companion.records.events.read_events` skips it.
+
+The atomic write is :mod:`companion.records.atomic`, the event log :mod:`companion.records.events`,
+the map checkpoints :mod:`companion.records.checkpoint`; the weed targets are computed by
+:mod:`mission.targets`.
 
 Failures: a write that fails (disk full, permissions) raises :class:`~companion.errors.RecordsError`
 naming the file, counts in ``errors`` (and the summary), and leaves the other records working:
@@ -31,298 +35,42 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
-import os
 import re
 import threading
 import time
-import zipfile
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 from datetime import UTC, datetime
-from io import BytesIO
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Final, Self
+from typing import TYPE_CHECKING, Any, Self
 
 import numpy as np
 
 from companion.errors import RecordsError
-from companion.interfaces import CameraFrame, Detection, VehiclePose
 from companion.mqtt.telemetry import encode_json, event_payload, jsonable, map_png, utc_iso
-from mission.field import Field
-from mission.frames import FieldFrame, Geodetic
-from mission.map import MapConfig, WeedMap
+from companion.records.atomic import atomic_write
+from companion.records.checkpoint import RECORDS_FORMAT_VERSION, checkpoint_npz
+from companion.records.events import EventLog
+from companion.records.frames import frame_png, frame_sidecar
+from mission.targets import WeedTarget, targets_geojson, weed_targets
 
-__all__ = [
-    "RECORDS_FORMAT_VERSION",
-    "CheckpointMeta",
-    "MissionRecords",
-    "WeedTarget",
-    "load_checkpoint",
-    "read_events",
-    "targets_geojson",
-    "weed_targets",
-]
+if TYPE_CHECKING:
+    from collections.abc import Callable, Mapping, Sequence
+    from types import TracebackType
 
-#: Bumped when the layout or the checkpoint's arrays change incompatibly.
-RECORDS_FORMAT_VERSION: Final = 1
+    from companion.interfaces import CameraFrame, Detection, VehiclePose
+    from mission.frames import FieldFrame
+    from mission.map import WeedMap
+
+__all__ = ["MissionRecords"]
 
 _MISSION_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 _MAX_ERROR_MESSAGES = 20
 _FILE_MODE = 0o644
 
 
-# --- low-level writes -------------------------------------------------------------------------
-
-
-def _write_all(fd: int, data: bytes) -> None:
-    """Write every byte of ``data`` to ``fd`` (``os.write`` may write less than asked)."""
-    view = memoryview(data)
-    while view:
-        written = os.write(fd, view)
-        view = view[written:]
-
-
-def _fsync_dir(directory: Path) -> None:
-    """Make a rename or a new file in ``directory`` durable (no-op where directories cannot be
-    fsync'd)."""
-    fd = os.open(directory, os.O_RDONLY | os.O_CLOEXEC)
-    try:
-        os.fsync(fd)
-    except OSError as exc:
-        if exc.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
-            raise
-    finally:
-        os.close(fd)
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Replace ``path`` with ``data`` atomically: tmp file, fsync, ``os.replace``, fsync dir."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, _FILE_MODE)
-        try:
-            _write_all(fd, data)
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    _fsync_dir(path.parent)
-
-
 def _json_bytes(payload: Mapping[str, Any]) -> bytes:
     """Indented JSON (for the files people read), strict like the telemetry's."""
     text = json.dumps(jsonable(payload), indent=1, allow_nan=False)
     return (text + "\n").encode("utf-8")
-
-
-# --- map checkpoints --------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class CheckpointMeta:
-    """What a map checkpoint says besides the map: when, how far the mission got, and where."""
-
-    kind: str  # "checkpoint" or "final"
-    mission_id: str
-    mission_time_s: float
-    measurements: int
-    time_s: float  # companion clock when written
-    saved_utc: str
-    origin: Geodetic
-    version: int
-
-    @property
-    def frame(self) -> FieldFrame:
-        return FieldFrame(self.origin)
-
-
-def _map_npz(
-    weed_map: WeedMap, *, kind: str, mission_id: str, mission_time_s: float, measurements: int,
-    time_s: float, saved_utc: str, origin: Geodetic,
-) -> bytes:
-    field, cfg = weed_map.field, weed_map.config
-    buffer = BytesIO()
-    np.savez(
-        buffer,
-        log_odds=weed_map.log_odds,
-        field_m=np.array([field.width_m, field.height_m, field.resolution_m]),
-        map_config=np.array([cfg.prior, cfg.weed_threshold, cfg.nonweed_threshold]),
-        origin=origin.as_array(),
-        mission_time_s=np.float64(mission_time_s),
-        measurements=np.int64(measurements),
-        time_s=np.float64(time_s),
-        saved_utc=np.array(saved_utc),
-        mission_id=np.array(mission_id),
-        kind=np.array(kind),
-        version=np.int64(RECORDS_FORMAT_VERSION),
-    )
-    return buffer.getvalue()
-
-
-def load_checkpoint(path: str | Path) -> tuple[WeedMap, CheckpointMeta]:
-    """The map and its metadata from ``map/checkpoint.npz`` or ``map/final.npz`` (for a restart).
-
-    A missing, truncated or foreign file raises ``RecordsError`` naming the path.
-    """
-    source = Path(path)
-    try:
-        # np.load is given an open file so that the file is closed even when it is not a zip
-        # (np.load leaks its own file object in that case).
-        with source.open("rb") as file, np.load(file, allow_pickle=False) as data:
-            version = int(data["version"])
-            if version > RECORDS_FORMAT_VERSION:
-                raise RecordsError(
-                    f"checkpoint {source} has format version {version}; this reads up to "
-                    f"{RECORDS_FORMAT_VERSION}"
-                )
-            width_m, height_m, resolution_m = (float(v) for v in data["field_m"])
-            prior, weed_t, nonweed_t = (float(v) for v in data["map_config"])
-            lat, lon, alt = (float(v) for v in data["origin"])
-            weed_map = WeedMap(
-                Field(width_m, height_m, resolution_m),
-                MapConfig(prior, weed_t, nonweed_t),
-                np.array(data["log_odds"], dtype=np.float64),
-            )
-            meta = CheckpointMeta(
-                kind=str(data["kind"]),
-                mission_id=str(data["mission_id"]),
-                mission_time_s=float(data["mission_time_s"]),
-                measurements=int(data["measurements"]),
-                time_s=float(data["time_s"]),
-                saved_utc=str(data["saved_utc"]),
-                origin=Geodetic(lat, lon, alt),
-                version=version,
-            )
-    except RecordsError:
-        raise
-    except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as exc:
-        raise RecordsError(f"cannot read checkpoint {source}: {exc}") from exc
-    return weed_map, meta
-
-
-# --- weed targets -----------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class WeedTarget:
-    """A treatment target: a group of adjacent weed cells at its probability-weighted centroid.
-
-    ``probability`` is the highest cell probability of the group, ``mean_probability`` the mean;
-    ``cells`` are the map indices ``(iy, ix)`` (row north, column east).
-    """
-
-    id: int
-    x_m: float
-    y_m: float
-    lat_deg: float
-    lon_deg: float
-    probability: float
-    mean_probability: float
-    n_cells: int
-    area_m2: float
-    cells: tuple[tuple[int, int], ...]
-
-
-def weed_targets(weed_map: WeedMap, frame: FieldFrame) -> list[WeedTarget]:
-    """Weed cells (p >= the map's weed threshold) grouped into targets.
-
-    Cells touching by a side or a corner (8-connectivity) form one target, placed at the
-    centroid of their cell centres weighted by probability and converted to WGS84 with
-    ``frame`` (exact, :mod:`mission.frames`). Targets are numbered from 1 in the order of their
-    first cell, rows from the south, columns from the west.
-    """
-    from scipy import ndimage
-
-    weeds = weed_map.weeds()
-    labels, n = ndimage.label(weeds, structure=np.ones((3, 3), dtype=bool))
-    if n == 0:
-        return []
-    p = weed_map.probabilities()
-    gx, gy = weed_map.field.cell_centres()
-    groups = ndimage.find_objects(labels)
-    found: list[tuple[int, float, float, float, float, tuple[tuple[int, int], ...]]] = []
-    for label, window in enumerate(groups, start=1):
-        if window is None:
-            continue
-        mask = labels[window] == label
-        iy, ix = np.nonzero(mask)
-        iy = iy + window[0].start
-        ix = ix + window[1].start
-        w = p[iy, ix]
-        x = float(np.sum(w * gx[iy, ix]) / np.sum(w))
-        y = float(np.sum(w * gy[iy, ix]) / np.sum(w))
-        order = np.lexsort((ix, iy))
-        cells = tuple((int(iy[k]), int(ix[k])) for k in order)
-        found.append((label, x, y, float(w.max()), float(w.mean()), cells))
-    xyz = np.array([[x, y, 0.0] for _, x, y, *_ in found])
-    llh = frame.to_geodetic_array(xyz)
-    cell_area = weed_map.field.resolution_m**2
-    return [
-        WeedTarget(
-            id=label,
-            x_m=x,
-            y_m=y,
-            lat_deg=float(lat),
-            lon_deg=float(lon),
-            probability=p_max,
-            mean_probability=p_mean,
-            n_cells=len(cells),
-            area_m2=len(cells) * cell_area,
-            cells=cells,
-        )
-        for (label, x, y, p_max, p_mean, cells), (lat, lon, _) in zip(found, llh, strict=True)
-    ]
-
-
-def targets_geojson(targets: Sequence[WeedTarget]) -> dict[str, Any]:
-    """The targets as a GeoJSON FeatureCollection of Points (RFC 7946: ``[lon, lat]``, WGS84)."""
-    features = [
-        {
-            "type": "Feature",
-            "id": t.id,
-            "geometry": {
-                "type": "Point",
-                "coordinates": [round(t.lon_deg, 9), round(t.lat_deg, 9)],
-            },
-            "properties": {
-                "id": t.id,
-                "probability": round(t.probability, 6),
-                "mean_probability": round(t.mean_probability, 6),
-                "x_m": round(t.x_m, 4),
-                "y_m": round(t.y_m, 4),
-                "n_cells": t.n_cells,
-                "area_m2": round(t.area_m2, 4),
-                "cells": [list(c) for c in t.cells],
-            },
-        }
-        for t in targets
-    ]
-    return {"type": "FeatureCollection", "features": features}
-
-
-# --- reading the event log --------------------------------------------------------------------
-
-
-def read_events(path: str | Path) -> list[dict[str, Any]]:
-    """The events of an ``events.jsonl``, skipping lines that do not parse (torn by a full disk
-    or a crash mid-line; the writer never leaves one in the middle of the log otherwise)."""
-    events: list[dict[str, Any]] = []
-    with Path(path).open("rb") as lines:
-        for line in lines:
-            if not line.strip():
-                continue
-            try:
-                obj = json.loads(line)
-            except ValueError:
-                continue
-            if isinstance(obj, dict):
-                events.append(obj)
-    return events
 
 
 # --- the mission directory --------------------------------------------------------------------
@@ -388,8 +136,7 @@ class MissionRecords:
         self._map_summary: dict[str, Any] | None = None
         self._results: dict[str, Any] = {}
         self._files: set[str] = set()
-        self._events_fd: int | None = None
-        self._events_torn = False
+        self._events: EventLog | None = None
         self._finished = False
 
         stamp = started.astimezone(UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -414,12 +161,7 @@ class MissionRecords:
             ) from exc
         self._write(self.path / "config.json", config_bytes)
         try:
-            self._events_fd = os.open(
-                self.events_path,
-                os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC,
-                _FILE_MODE,
-            )
-            _fsync_dir(self.path)
+            self._events = EventLog(self.events_path, mode=_FILE_MODE)
         except OSError as exc:
             raise self._failed(self.events_path, exc) from exc
         self._files.add("events.jsonl")
@@ -468,18 +210,13 @@ class MissionRecords:
                 line = encode_json(record) + b"\n"
             except (TypeError, ValueError) as exc:
                 raise self._failed(self.events_path, exc, what="encode an event for") from exc
-            fd = self._events_fd
-            if fd is None:
+            log = self._events
+            if log is None:
                 raise self._failed(self.events_path, OSError(errno.EBADF, "the log is closed"))
-            if self._events_torn:
-                line = b"\n" + line  # start after whatever a failed write left behind
             try:
-                _write_all(fd, line)
-                os.fsync(fd)
+                log.append(line)
             except OSError as exc:
-                self._events_torn = True
                 raise self._failed(self.events_path, exc) from exc
-            self._events_torn = False
             with self._lock:
                 self._counts["events"] += 1
         return record
@@ -493,7 +230,7 @@ class MissionRecords:
         time_s: float | None = None,
     ) -> Path:
         """Replace ``map/checkpoint.npz`` atomically with the map as it is now."""
-        data = _map_npz(
+        data = checkpoint_npz(
             weed_map, kind="checkpoint", mission_id=self.mission_id,
             mission_time_s=mission_time_s, measurements=measurements,
             time_s=self._clock() if time_s is None else time_s,
@@ -519,31 +256,21 @@ class MissionRecords:
         time, detections); ``None`` (nothing written) unless the records keep frames."""
         if not self.save_frames:
             return None
-        import cv2
-
         with self._frames_lock:
             with self._lock:
                 number = self._counts["frames"]
             png_path = self.frames_dir / f"{number:06d}.png"
-            ok, encoded = cv2.imencode(".png", np.ascontiguousarray(frame.image))
-            if not ok:
-                raise self._failed(png_path, ValueError("OpenCV cannot encode the image"),
-                                   what="encode")
-            sidecar = {
-                "frame": number,
-                "camera_index": frame.index,
-                "time_s": frame.time_s,
-                "time_utc": utc_iso(self._wall_clock()),
-                "image_shape": list(frame.image.shape),
-                "pose": None if pose is None else _pose_dict(pose),
-                "detections": [_detection_dict(d) for d in detections],
-                "extra": dict(extra or {}),
-            }
+            try:
+                png = frame_png(frame)
+            except ValueError as exc:
+                raise self._failed(png_path, exc, what="encode") from exc
+            sidecar = frame_sidecar(number, frame, pose, time_utc=utc_iso(self._wall_clock()),
+                                    detections=detections, extra=extra)
             try:
                 sidecar_bytes = _json_bytes(sidecar)
             except (TypeError, ValueError) as exc:
                 raise self._failed(png_path.with_suffix(".json"), exc, what="encode") from exc
-            self._write(png_path, encoded.tobytes())
+            self._write(png_path, png)
             self._write(png_path.with_suffix(".json"), sidecar_bytes)
             with self._lock:
                 self._counts["frames"] += 1
@@ -597,10 +324,9 @@ class MissionRecords:
     def close(self) -> None:
         """Close the event log (further events raise ``RecordsError``)."""
         with self._events_lock:
-            fd, self._events_fd = self._events_fd, None
-        if fd is not None:
-            with contextlib.suppress(OSError):
-                os.close(fd)
+            log, self._events = self._events, None
+        if log is not None:
+            log.close()
 
     def __enter__(self) -> Self:
         return self
@@ -634,7 +360,7 @@ class MissionRecords:
 
     def _write(self, path: Path, data: bytes) -> None:
         try:
-            _atomic_write(path, data)
+            atomic_write(path, data, mode=_FILE_MODE)
         except OSError as exc:
             raise self._failed(path, exc) from exc
         with self._lock:
@@ -699,7 +425,7 @@ class MissionRecords:
             saved = utc_iso(self._wall_clock())
 
             def final_npz() -> None:
-                self._write(self.map_dir / "final.npz", _map_npz(
+                self._write(self.map_dir / "final.npz", checkpoint_npz(
                     weed_map, kind="final", mission_id=self.mission_id,
                     mission_time_s=mission_time, measurements=measurements,
                     time_s=self._clock(), saved_utc=saved, origin=self.frame.origin,
@@ -767,22 +493,3 @@ def _unique_mission_dir(records_dir: Path, stamp: str, mission_id: str) -> Path:
         return candidate
     raise RecordsError(f"cannot create a mission directory under {records_dir}: all names taken")
 
-
-def _pose_dict(pose: VehiclePose) -> dict[str, Any]:
-    return {
-        "time_s": pose.time_s,
-        "position_m": np.round(pose.position_m, 4),
-        "velocity_m_s": np.round(pose.velocity_m_s, 4),
-        "roll_rad": pose.attitude.roll_rad,
-        "pitch_rad": pose.attitude.pitch_rad,
-        "yaw_rad": pose.attitude.yaw_rad,
-    }
-
-
-def _detection_dict(detection: Detection) -> dict[str, Any]:
-    return {
-        "centre_px": detection.centre_px,
-        "corners_px": detection.corners_px,
-        "tag_id": detection.tag_id,
-        "confidence": detection.confidence,
-    }
