@@ -54,6 +54,7 @@ from numpy.typing import NDArray
 
 from evaluation.campaign import Timing, iter_trial_files
 from evaluation.errors import EvaluationError
+from mission.validate import is_positive
 
 __all__ = [
     "COMPARISONS",
@@ -140,7 +141,7 @@ def load_campaign(directory: Path, grid_step_s: float = 1.0) -> Campaign:
     The grid runs from 0 to the longest budget among the trials. Unreadable files are skipped
     with a note; no readable file raises ``ReportError``.
     """
-    if not (math.isfinite(grid_step_s) and grid_step_s > 0):
+    if not is_positive(grid_step_s):
         raise ReportError(f"the grid step must be > 0 seconds, got {grid_step_s}")
     if not directory.is_dir():
         raise ReportError(f"{directory} is not a directory")
@@ -580,7 +581,7 @@ def write_report(campaign: Campaign, out: Path, kind: Band = Band.CI, cdf_bin_s:
     """Write ``out/summary.md`` (the summary and paired tables), ``out/trials.csv`` (one row per
     trial) and the comparisons' figures ``out/<comparison>-<timing>.png`` and
     ``out/<comparison>-<timing>-cdf.png``."""
-    if not (math.isfinite(cdf_bin_s) and cdf_bin_s > 0):
+    if not is_positive(cdf_bin_s):
         raise ReportError(f"the CDF bin must be > 0 seconds, got {cdf_bin_s}")
     out.mkdir(parents=True, exist_ok=True)
     notes = list(campaign.notes)
