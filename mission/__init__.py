@@ -1,7 +1,7 @@
 """The planning core: the weed map, the sensor model, the lattice, the objectives, polynomial
 trajectories, the informative planner with CMA-ES (Popovic et al., ICRA 2017), lawnmower
-coverage, and the simulated mission. Pure and synchronous: time, budget and randomness are passed
-in."""
+coverage, the simulated mission, and the weed targets of a map. Pure and synchronous: time,
+budget and randomness are passed in."""
 
 from __future__ import annotations
 
@@ -39,6 +39,7 @@ _EXPORTS = {
     "TrajectoryConfig": "mission.trajectory",
     "WeedField": "mission.groundtruth",
     "WeedMap": "mission.map",
+    "WeedTarget": "mission.targets",
     "build_lattice": "mission.lattice",
     "clustered_weeds": "mission.groundtruth",
     "make_field": "mission.experiment",
@@ -48,6 +49,8 @@ _EXPORTS = {
     "poisson_weeds": "mission.groundtruth",
     "run_mission": "mission.simulation",
     "run_trial": "mission.experiment",
+    "targets_geojson": "mission.targets",
+    "weed_targets": "mission.targets",
 }
 
 __all__ = list(_EXPORTS)
