@@ -6,13 +6,13 @@ and the commands it receives go over the one connection it describes (``companio
 
 from __future__ import annotations
 
-import math
 import ssl
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
 from companion.errors import FlightConfigError
+from mission.validate import is_int, is_positive
 
 if TYPE_CHECKING:
     from collections.abc import Mapping
@@ -75,7 +75,7 @@ class TelemetryConfig:
             raise FlightConfigError(
                 f"telemetry.host must be a host name or address, got {self.host!r}"
             )
-        if not _is_int(self.port) or not 1 <= self.port <= 65535:
+        if not is_int(self.port) or not 1 <= self.port <= 65535:
             raise FlightConfigError(
                 f"telemetry.port must be an integer in [1, 65535], got {self.port!r}"
             )
@@ -102,17 +102,17 @@ class TelemetryConfig:
                 )
             if self.username is None:
                 raise FlightConfigError("telemetry.password_file needs telemetry.username")
-        if not _is_int(self.keepalive_s) or not 1 <= self.keepalive_s <= 65535:
+        if not is_int(self.keepalive_s) or not 1 <= self.keepalive_s <= 65535:
             raise FlightConfigError(
                 "telemetry.keepalive_s must be an integer number of seconds in [1, 65535], got "
                 f"{self.keepalive_s!r}"
             )
-        if not _is_int(self.queue_size) or not 1 <= self.queue_size <= 1_000_000:
+        if not is_int(self.queue_size) or not 1 <= self.queue_size <= 1_000_000:
             raise FlightConfigError(
                 f"telemetry.queue_size must be an integer in [1, 1000000], got {self.queue_size!r}"
             )
         if (
-            not _is_positive(self.reconnect_interval_s)
+            not is_positive(self.reconnect_interval_s)
             or self.reconnect_interval_s > MAX_RECONNECT_S
         ):
             raise FlightConfigError(
@@ -120,7 +120,7 @@ class TelemetryConfig:
                 f"{self.reconnect_interval_s!r}"
             )
         if (
-            not _is_positive(self.reconnect_max_interval_s)
+            not is_positive(self.reconnect_max_interval_s)
             or not self.reconnect_interval_s <= self.reconnect_max_interval_s <= MAX_RECONNECT_S
         ):
             raise FlightConfigError(
@@ -128,7 +128,7 @@ class TelemetryConfig:
                 f"[telemetry.reconnect_interval_s = {self.reconnect_interval_s!r}, 3600], got "
                 f"{self.reconnect_max_interval_s!r}"
             )
-        if self.map_image_period_s is not None and not _is_positive(self.map_image_period_s):
+        if self.map_image_period_s is not None and not is_positive(self.map_image_period_s):
             raise FlightConfigError(
                 "telemetry.map_image_period_s must be a positive number of seconds or absent "
                 f"(no map images), got {self.map_image_period_s!r}"
@@ -142,19 +142,6 @@ class TelemetryConfig:
     def topic(self, relative: str) -> str:
         """The full topic of a relative one: ``topic("state") == "weedscout/uav1/state"``."""
         return f"{self.base_topic}/{relative}"
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_positive(value: object) -> bool:
-    return (
-        isinstance(value, (int, float))
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-        and value > 0
-    )
 
 
 _CONFIG_KEYS: Final = tuple(TelemetryConfig.__dataclass_fields__)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import TYPE_CHECKING
 
+from mission.validate import is_number
 from sitl.autopilot.errors import ParamError
 
 if TYPE_CHECKING:
@@ -150,7 +151,7 @@ class ParamStore:
     def set(self, name: str, value: float) -> float:
         """Set ``name`` to ``value`` after checking type and range; returns the stored value."""
         spec = self.spec(name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if not is_number(value):
             raise ParamError(f"{name} must be a number, got {value!r}")
         value = float(value)
         if not math.isfinite(value):
