@@ -44,7 +44,9 @@ async def fly(
     frame, _, polygon = config.geo_field.resolve()
     autopilot = MavsdkAutopilot(url, frame, system_timeout_s=config.vehicle.connect_timeout_s)
     camera = open_camera(config.camera, renderer)
-    classifier = load_classifier(config.classifier.spec, config.classifier.options)
+    classifier = load_classifier(
+        config.classifier.spec, config.classifier.options, config.classifier.detector
+    )
     try:
         await autopilot.connect(config.vehicle.connect_timeout_s)
         frame, polygon = await field_on_ground(autopilot, config)

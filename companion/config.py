@@ -237,10 +237,13 @@ class RecordsConfig:
 @dataclass(frozen=True)
 class ClassifierConfig:
     """Which classifier to run: ``"apriltag"`` or a plug-in ``"module.path:factory"``, with its
-    keyword options (``[classifier.options]``)."""
+    keyword options (``[classifier.options]``). ``detector`` picks the AprilTag detector of
+    ``spec = "apriltag"``: ``"auto"`` (pupil-apriltags when importable, OpenCV's otherwise),
+    ``"pupil"`` or ``"opencv"``."""
 
     spec: str = "apriltag"
     options: dict[str, Any] = dataclasses.field(default_factory=dict)
+    detector: str = "auto"
 
     def __post_init__(self) -> None:
         if not isinstance(self.spec, str) or not self.spec:
@@ -250,6 +253,21 @@ class ClassifierConfig:
             )
         if not isinstance(self.options, dict):
             raise ConfigError(f"classifier.options must be a table, got {self.options!r}")
+        if self.detector not in _DETECTORS:
+            raise ConfigError(
+                f"classifier.detector must be one of {', '.join(map(repr, _DETECTORS))}, got "
+                f"{self.detector!r}"
+            )
+        if self.spec != "apriltag" and self.detector != "auto":
+            raise ConfigError(
+                f"classifier.detector = {self.detector!r} applies to spec = \"apriltag\" only, "
+                f"not to the plug-in {self.spec!r}"
+            )
+
+
+# companion.classifier.Detector's values (kept here so that reading a configuration does not
+# import OpenCV)
+_DETECTORS = ("auto", "pupil", "opencv")
 
 
 class RestartAction(StrEnum):

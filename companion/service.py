@@ -263,7 +263,9 @@ class Service:
         autopilot = MavsdkAutopilot(self.url, frame,
                                     system_timeout_s=cfg.vehicle.connect_timeout_s)
         camera = open_camera(cfg.camera, self.renderer)
-        classifier = load_classifier(cfg.classifier.spec, cfg.classifier.options)
+        classifier = load_classifier(
+            cfg.classifier.spec, cfg.classifier.options, cfg.classifier.detector
+        )
         async with contextlib.AsyncExitStack() as stack:
             stack.push_async_callback(camera.close)
             stack.push_async_callback(autopilot.close)

@@ -1,21 +1,42 @@
-"""Weed classifiers behind ``companion.interfaces.Classifier``."""
+"""Weed classifiers behind ``companion.interfaces.Classifier``.
 
-from companion.classifier.apriltag import (
+* ``config``: :class:`AprilTagConfig` (the AprilTag detectors' shared settings) and
+  :class:`Detector` (``[classifier] detector``: auto, pupil or opencv);
+* ``apriltag``: :class:`AprilTagClassifier`, pupil-apriltags (imported only when built);
+* ``aruco``: :class:`OpenCVAprilTagClassifier`, OpenCV's ``cv2.aruco`` with AprilTag's edge
+  refinement and decoding, for boards without a pupil-apriltags wheel (aarch64);
+* ``checked``: :class:`CheckedClassifier`, the guard around a plug-in;
+* ``loader``: :func:`load_classifier`, from a spec (``"apriltag"`` or ``"module.path:factory"``).
+"""
+
+from companion.classifier.apriltag import APRILTAG_TO_PINHOLE_PX, AprilTagClassifier
+from companion.classifier.aruco import ARUCO_TO_PUPIL_CORNERS, OpenCVAprilTagClassifier
+from companion.classifier.checked import CheckedClassifier
+from companion.classifier.config import (
     APRILTAG_FAMILIES,
-    APRILTAG_TO_PINHOLE_PX,
-    AprilTagClassifier,
+    OPENCV_APRILTAG_FAMILIES,
     AprilTagConfig,
-    CheckedClassifier,
+    Detector,
+)
+from companion.classifier.image import to_gray
+from companion.classifier.loader import (
     load_classifier,
-    to_gray,
+    pupil_apriltags_available,
+    resolve_detector,
 )
 
 __all__ = [
     "APRILTAG_FAMILIES",
     "APRILTAG_TO_PINHOLE_PX",
+    "ARUCO_TO_PUPIL_CORNERS",
+    "OPENCV_APRILTAG_FAMILIES",
     "AprilTagClassifier",
     "AprilTagConfig",
     "CheckedClassifier",
+    "Detector",
+    "OpenCVAprilTagClassifier",
     "load_classifier",
+    "pupil_apriltags_available",
+    "resolve_detector",
     "to_gray",
 ]
