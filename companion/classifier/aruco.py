@@ -74,7 +74,7 @@ def _aruco_parameters() -> cv2.aruco.DetectorParameters:
     p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE  # the edges are refined here
     p.errorCorrectionRate = 1.0  # propose up to the dictionary's limit; decoding decides
     p.perspectiveRemovePixelPerCell = 8  # 4 (the default) misreads cells of under 2 px
-    p.minDistanceToBorder = 1  # pupil-apriltags finds tags touching the image's edge too
+    p.minDistanceToBorder = 0  # pupil-apriltags finds tags touching the image's edge too
     return p
 
 

@@ -1,11 +1,14 @@
-"""Classifiers: AprilTag detection on simulated frames, and the plug-in point with a real
+"""Classifiers: AprilTag detection on simulated frames with either detector (pupil-apriltags and
+OpenCV's), the detector's choice and its fallback, and the plug-in point with a real
 (excess-green) classifier loaded through its spec, and malformed plug-ins."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
-from typing import Any
+import subprocess
+import sys
+from typing import TYPE_CHECKING, Any
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -14,15 +17,24 @@ from companion.classifier import (
     AprilTagClassifier,
     AprilTagConfig,
     CheckedClassifier,
+    Detector,
+    OpenCVAprilTagClassifier,
     load_classifier,
+    pupil_apriltags_available,
+    resolve_detector,
 )
+from companion.config import ClassifierConfig
 from companion.errors import ClassifierError, FlightConfigError
 from companion.interfaces import CameraFrame, Classification, Classifier, Detection
 from mission.camera import project_ground_to_pixels
+from mission.errors import ConfigError
 from mission.field import Field
 from mission.groundtruth import WeedField
 from sitl.camera import Pose, SimCamera, SimCameraConfig
 from sitl.field import SimField
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
 
 EXAMPLE = "tests.companion.example_classifier:make_classifier"
 HERE = "tests.companion.test_classifier"
@@ -42,9 +54,20 @@ def sim() -> SimCamera:
     return SimCamera(_grid_field(4), SimCameraConfig(color=True), rng=np.random.default_rng(5))
 
 
+TagClassifier = AprilTagClassifier | OpenCVAprilTagClassifier
+DETECTORS: dict[str, type[TagClassifier]] = {
+    "pupil": AprilTagClassifier, "opencv": OpenCVAprilTagClassifier,
+}
+
+
+@pytest.fixture(params=sorted(DETECTORS))
+def detector_class(request: pytest.FixtureRequest) -> type[TagClassifier]:
+    return DETECTORS[request.param]
+
+
 @pytest.fixture
-def apriltag() -> Iterator[AprilTagClassifier]:
-    classifier = AprilTagClassifier()
+def apriltag(detector_class: type[TagClassifier]) -> Iterator[TagClassifier]:
+    classifier = detector_class()
     yield classifier
     classifier.close()
 
@@ -54,11 +77,11 @@ def apriltag() -> Iterator[AprilTagClassifier]:
 
 @pytest.mark.parametrize("altitude_m", [3.0, 6.0])
 def test_apriltag_detections_sit_on_the_pinhole_projection_of_the_tags(
-    sim: SimCamera, apriltag: AprilTagClassifier, altitude_m: float
+    sim: SimCamera, apriltag: TagClassifier, altitude_m: float
 ) -> None:
     """Every tag wholly in view is found, its centre and corners within a fraction of a pixel
-    of where the pinhole model images the tag (so the half-pixel shift is right: without it
-    the centres would be 0.7 px off)."""
+    of where the pinhole model images the tag (so the pixel convention is right: half a pixel
+    off, the centres would be 0.7 px off), by either detector."""
     assert isinstance(apriltag, Classifier)
     rng = np.random.default_rng(int(altitude_m))
     n_checked = 0
@@ -91,7 +114,7 @@ def test_apriltag_detections_sit_on_the_pinhole_projection_of_the_tags(
     assert n_checked >= 3
 
 
-def test_apriltag_bgr_and_gray_frames_agree(sim: SimCamera, apriltag: AprilTagClassifier) -> None:
+def test_apriltag_bgr_and_gray_frames_agree(sim: SimCamera, apriltag: TagClassifier) -> None:
     rendered = sim.render(Pose.at(10.0, 10.0, 4.0, (0.0, 0.0, 0.3)))
     assert rendered.bgr is not None
     from_bgr = apriltag.classify(CameraFrame(rendered.bgr, 0.0)).detections
@@ -102,17 +125,19 @@ def test_apriltag_bgr_and_gray_frames_agree(sim: SimCamera, apriltag: AprilTagCl
         assert a.centre_px == pytest.approx(b.centre_px, abs=1e-6)
 
 
-def test_apriltag_decision_margin_threshold(sim: SimCamera) -> None:
+def test_apriltag_decision_margin_threshold(
+    sim: SimCamera, detector_class: type[TagClassifier]
+) -> None:
     image = sim.render(Pose.at(10.0, 10.0, 4.0)).image
-    strict = AprilTagClassifier(AprilTagConfig(min_decision_margin=1e6))
+    strict = detector_class(AprilTagConfig(min_decision_margin=1e6))
     try:
         assert strict.classify(CameraFrame(image, 0.0)).detections == ()
     finally:
         strict.close()
 
 
-def test_apriltag_after_close_raises(sim: SimCamera) -> None:
-    classifier = AprilTagClassifier()
+def test_apriltag_after_close_raises(sim: SimCamera, detector_class: type[TagClassifier]) -> None:
+    classifier = detector_class()
     classifier.close()
     classifier.close()  # idempotent
     with pytest.raises(ClassifierError, match="closed"):
@@ -142,6 +167,82 @@ def test_load_apriltag_with_options() -> None:
     classifier.close()
     with pytest.raises(ClassifierError, match="'apriltag': bad options"):
         load_classifier("apriltag", {"decimate": 2.0})
+
+
+# --- the detector: auto, pupil or opencv ------------------------------------------------------
+
+
+def test_load_apriltag_with_each_detector() -> None:
+    opencv = load_classifier("apriltag", {"quad_decimate": 2.0}, "opencv")
+    assert isinstance(opencv, OpenCVAprilTagClassifier)
+    assert isinstance(opencv, Classifier)
+    assert opencv.config.quad_decimate == 2.0
+    assert opencv.name == "apriltag-opencv"
+    pupil = load_classifier("apriltag", {"quad_decimate": 2.0}, Detector.PUPIL)
+    assert isinstance(pupil, AprilTagClassifier)
+    assert pupil.name == "apriltag"
+    auto = load_classifier("apriltag")  # pupil-apriltags is installed on this machine
+    assert pupil_apriltags_available()
+    assert isinstance(auto, AprilTagClassifier)
+    for c in (opencv, pupil, auto):
+        c.close()
+
+
+def test_auto_falls_back_to_opencv_without_pupil_apriltags(sim: SimCamera) -> None:
+    """Where pupil-apriltags cannot be imported (no aarch64 wheel), ``auto`` runs OpenCV's
+    detector, which still finds the tags; asking for ``pupil`` is a clear error."""
+    with mock.patch.dict(sys.modules, {"pupil_apriltags": None}):
+        assert not pupil_apriltags_available()
+        assert resolve_detector("auto") is Detector.OPENCV
+        assert resolve_detector("opencv") is Detector.OPENCV
+        classifier = load_classifier("apriltag", {"min_decision_margin": 20.0})
+        assert isinstance(classifier, OpenCVAprilTagClassifier)
+        assert classifier.config.min_decision_margin == 20.0
+        image = sim.render(Pose.at(10.0, 10.0, 4.0)).image
+        assert len(classifier.classify(CameraFrame(image, 0.0)).detections) >= 2
+        with pytest.raises(ClassifierError, match="pupil_apriltags cannot be imported"):
+            load_classifier("apriltag", detector="pupil")
+        with pytest.raises(ImportError):
+            AprilTagClassifier()
+    assert resolve_detector("auto") is Detector.PUPIL
+
+
+def test_the_package_imports_pupil_apriltags_only_when_it_runs_it() -> None:
+    code = (
+        "import sys; import companion.classifier, companion.app; "
+        "assert 'pupil_apriltags' not in sys.modules, 'imported early'; "
+        "companion.classifier.load_classifier('apriltag', detector='opencv').close(); "
+        "assert 'pupil_apriltags' not in sys.modules, 'imported by opencv'"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=False, timeout=120)
+    assert done.returncode == 0, done.stderr
+
+
+def test_bad_detector_names_the_key() -> None:
+    with pytest.raises(FlightConfigError, match=r"classifier\.detector must be one of 'auto'"):
+        load_classifier("apriltag", detector="gpu")
+    with pytest.raises(ClassifierError, match="applies to spec = 'apriltag' only"):
+        load_classifier(EXAMPLE, detector="opencv")
+    assert isinstance(load_classifier(EXAMPLE, detector="auto"), CheckedClassifier)
+
+
+def test_opencv_detector_needs_a_family_opencv_knows() -> None:
+    with pytest.raises(FlightConfigError, match=r"classifier\.family .* with detector 'opencv'"):
+        OpenCVAprilTagClassifier(AprilTagConfig(family="tagStandard41h12"))
+
+
+def test_classifier_config_validates_the_detector_key() -> None:
+    assert ClassifierConfig().detector == "auto"
+    assert ClassifierConfig(detector="opencv").detector == "opencv"
+    with pytest.raises(ConfigError, match=r"classifier\.detector must be one of"):
+        ClassifierConfig(detector="OpenCV")
+    with pytest.raises(ConfigError, match="applies to spec = \"apriltag\" only"):
+        ClassifierConfig(spec=EXAMPLE, detector="pupil")
+    # the configuration's list (kept free of OpenCV) is the classifier package's
+    from companion.config import _DETECTORS
+
+    assert set(_DETECTORS) == {d.value for d in Detector}
 
 
 # --- the plug-in point ------------------------------------------------------------------------
@@ -203,16 +304,17 @@ class _Misbehaving:
     def __init__(self, answer: Any) -> None:
         self.answer = answer
 
-    def classify(self, frame: CameraFrame) -> Any:
+    def classify(self, frame: CameraFrame) -> Any:  # noqa: ARG002 - the protocol's signature
         if isinstance(self.answer, Exception):
             raise self.answer
         return self.answer
 
 
 def misbehaving(answer: str) -> _Misbehaving:
+    uint8_mask: Any = np.ones((4, 4), np.uint8)
     answers: dict[str, Any] = {
         "dict": {"weeds": []},
-        "uint8_mask": Classification(weed_mask=np.ones((4, 4), np.uint8)),  # type: ignore[arg-type]
+        "uint8_mask": Classification(weed_mask=uint8_mask),
         "3d_mask": Classification(weed_mask=np.ones((4, 4, 1), bool)),
         "tuple_detections": Classification(detections=((1.0, 2.0),)),  # type: ignore[arg-type]
         "raises": ZeroDivisionError("division by zero in the model"),

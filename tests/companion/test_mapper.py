@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -28,6 +28,9 @@ from mission.sensor import SensorModel
 from sitl.camera import Pose, SimCamera, SimCameraConfig
 from sitl.field import SimField
 from sitl.sim_camera import SimRenderer
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
 
 FIELD = Field(20.0, 20.0, 0.5)
 SENSOR = SensorModel()
