@@ -6,7 +6,9 @@ seen by the default 640 x 480, 60 degree simulated camera, through the companion
 ``companion.classifier.AprilTagClassifier``, ``companion.mapper.Mapper``), prints:
 
 1. AprilTag detection time per 640 x 480 frame (median and p99) by altitude, at quad_decimate
-   1 (the default) and 2;
+   1 (the default) and 2, for both detectors: pupil-apriltags (``AprilTagClassifier``) and
+   OpenCV's ``cv2.aruco`` (``OpenCVAprilTagClassifier``, the one an aarch64 board runs), with
+   the tags each finds per frame;
 2. the mapper alone (footprint, detections, cell labels, log-odds update) at 4, 10 and 20 m;
 3. the capture -> map update latency along a simulated lawnmower path (render on the camera's
    worker thread + detect + project + update, from the frame's exposure time to the end of the
@@ -24,14 +26,14 @@ import argparse
 import asyncio
 import math
 import time
-from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from pinning import one_core
 
 from companion.camera import RenderedCamera
-from companion.classifier import AprilTagClassifier, AprilTagConfig
+from companion.classifier import AprilTagClassifier, AprilTagConfig, OpenCVAprilTagClassifier
 from companion.interfaces import CameraFrame, VehiclePose
 from companion.mapper import Mapper
 from mission.camera import Attitude
@@ -41,6 +43,9 @@ from mission.sensor import SensorModel
 from sitl.camera import Pose, SimCamera
 from sitl.field import SimField
 from sitl.sim_camera import SimRenderer
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 DETECT_ALTITUDES_M = (4.0, 8.0, 12.0, 20.0)
 MAPPER_ALTITUDES_M = (4.0, 10.0, 20.0)
@@ -135,18 +140,23 @@ def main() -> None:
     print(f"field 50 x 50 m at 0.5 m, {sim.n_weeds} tags of {sim.tag_size_m} m")
 
     print(f"\n1. AprilTag detection per frame, ms ({args.detect_frames} frames per altitude)")
-    print(f"{'altitude m':>10} {'decimate':>8} {'median':>8} {'p99':>8} {'tags/frame':>10}")
-    classifiers = {d: AprilTagClassifier(AprilTagConfig(quad_decimate=d)) for d in (1.0, 2.0)}
+    print(f"{'altitude m':>10} {'detector':>8} {'decimate':>8} {'median':>8} {'p99':>8} "
+          f"{'tags/frame':>10}")
+    classifiers: dict[tuple[str, float], AprilTagClassifier | OpenCVAprilTagClassifier] = {}
+    for d in (1.0, 2.0):
+        classifiers["pupil", d] = AprilTagClassifier(AprilTagConfig(quad_decimate=d))
+        classifiers["opencv", d] = OpenCVAprilTagClassifier(AprilTagConfig(quad_decimate=d))
     for h in DETECT_ALTITUDES_M:
         frames = [
             CameraFrame(sim_camera.render(Pose.at(*p.position_m, p.attitude)).image, p.time_s)
             for p in random_poses(rng, sim, h, args.detect_frames)
         ]
-        for d, clf in classifiers.items():
+        for (name, d), clf in classifiers.items():
             clf.classify(frames[0])  # warm up
             results = [clf.classify(f) for f in frames]
             n = np.mean([len(r.detections) for r in results])
-            print(f"{h:>10.0f} {d:>8.0f} {ms([r.duration_s for r in results])} {n:>10.1f}")
+            print(f"{h:>10.0f} {name:>8} {d:>8.0f} {ms([r.duration_s for r in results])} "
+                  f"{n:>10.1f}")
     for clf in classifiers.values():
         clf.close()
 

@@ -9,9 +9,14 @@ integers), and the same meaning of the shared settings (:class:`AprilTagConfig`)
    dictionary (adaptive threshold, contours, polygon fit, bit reading; Garrido-Jurado et al.,
    "Automatic generation and detection of highly reliable fiducial markers under occlusion",
    Pattern Recognition 47(6), 2014). It may correct up to the dictionary's limit of bits: it only
-   proposes; step 3 decides. ``CORNER_REFINE_NONE``: measured on the simulated camera, OpenCV's
-   corners (none, subpixel or contour refinement) lie up to 1.7 px from the true corners, and
-   ``CORNER_REFINE_APRILTAG`` loses a third of the tags above 12 m; step 2 replaces them.
+   proposes; step 3 decides. The quads it found but could not read are read as in step 3 against
+   every code in its four rotations, and kept when within ``max_hamming`` bits of one: near the
+   detection limit (code cells of 1.5 px) OpenCV's bit reader misses tags whose quads it found.
+   ``CORNER_REFINE_NONE``, by measurement on the simulated camera: OpenCV's corners (no, subpixel
+   or contour refinement alike) lie up to 1.7 px (p99 1.4 px) from the true corners, and
+   ``CORNER_REFINE_APRILTAG`` (AprilTag's quad finder) finds 92 % of pupil-apriltags' tags at
+   12 m and a third at 16 m; step 2 gives corners as close as pupil-apriltags' (within 0.6 px of
+   the true corners, p99 0.3 to 0.5 px from 3 to 16 m).
 2. **Edges**: each side of the quad is re-fitted to the image, as AprilTag 2 does (Wang and
    Olson, "AprilTag 2: Efficient and robust fiducial detection", IROS 2016, the edge refinement
    of ``refine_edges``): at points along the side, the edge is the gradient-weighted mean
@@ -232,19 +237,22 @@ def _refine_once(gray: NDArray[np.uint8], quads: FloatArray, original: FloatArra
     offsets = np.arange(-_REFINE_SEARCH_PX, _REFINE_SEARCH_PX + 1e-9, _REFINE_STEP_PX)
     nrm = normal[:, :, None, None, :]
     along = p[:, :, :, None, :] + offsets[None, None, None, :, None] * nrm  # (n, 4, k, m, 2)
-    outer = along + _REFINE_GRADIENT_PX * nrm
-    inner = along - _REFINE_GRADIENT_PX * nrm
-    g = bilinear(gray, outer[..., 0], outer[..., 1]) - bilinear(gray, inner[..., 0], inner[..., 1])
-    g = np.maximum(g, 0.0)  # white outside, black inside
+    step = _REFINE_GRADIENT_PX * nrm
+    probe = np.stack([along + step, along - step])  # outside, inside
+    sampled = bilinear(gray, probe[..., 0], probe[..., 1])
+    g = np.maximum(sampled[0] - sampled[1], 0.0)  # white outside, black inside
     weight = g.sum(axis=-1)  # (n, 4, k)
     shift = (g * offsets).sum(axis=-1) / np.maximum(weight, 1e-12)
     edge = p + shift[..., None] * normal[:, :, None, :]
     total = weight.sum(axis=-1)  # (n, 4)
     mean = (weight[..., None] * edge).sum(axis=2) / np.maximum(total, 1e-12)[..., None]
     x = edge - mean[:, :, None, :]
-    cov = np.einsum("nek,neki,nekj->neij", weight, x, x)
-    _, vecs = np.linalg.eigh(cov)
-    direction = vecs[..., :, 1]  # (n, 4, 2): the line's direction, the largest eigenvalue's
+    # the weighted scatter's principal direction, in closed form
+    sxx = (weight * x[..., 0] ** 2).sum(axis=-1)
+    syy = (weight * x[..., 1] ** 2).sum(axis=-1)
+    sxy = (weight * x[..., 0] * x[..., 1]).sum(axis=-1)
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    direction = np.stack([np.cos(theta), np.sin(theta)], axis=-1)  # (n, 4, 2)
     # corner c is where side c - 1 meets side c
     p1, d1 = np.roll(mean, 1, axis=1), np.roll(direction, 1, axis=1)
     p2, d2 = mean, direction
