@@ -80,6 +80,9 @@ def _aruco_parameters() -> cv2.aruco.DetectorParameters:
     p.errorCorrectionRate = 1.0  # propose up to the dictionary's limit; decoding decides
     p.perspectiveRemovePixelPerCell = 8  # 4 (the default) misreads cells of under 2 px
     p.minDistanceToBorder = 0  # pupil-apriltags finds tags touching the image's edge too
+    # candidates closer than this (x perimeter) are merged; at 0.125 (the default) OpenCV 4.10
+    # drops a tag for the outline of its quiet zone once that is a pixel or two wide (12 m)
+    p.minMarkerDistanceRate = 0.05
     return p
 
 
