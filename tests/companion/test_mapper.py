@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -28,6 +28,9 @@ from mission.sensor import SensorModel
 from sitl.camera import Pose, SimCamera, SimCameraConfig
 from sitl.field import SimField
 from sitl.sim_camera import SimRenderer
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
 
 FIELD = Field(20.0, 20.0, 0.5)
 SENSOR = SensorModel()
@@ -115,7 +118,9 @@ def _check_tags_mapped(
 ) -> int:
     """Weed cells are the true tag cells in view, within one cell; detections land on their
     weeds. Returns the number of tags wholly in view."""
-    visible = camera.renderer.sim.visible_tags(_sim_pose(pose), margin_px=2.0).tolist()
+    renderer = camera.renderer
+    assert isinstance(renderer, SimRenderer)
+    visible = renderer.sim.visible_tags(_sim_pose(pose), margin_px=2.0).tolist()
     truth_cells = {_true_cell(sim, t) for t in visible}
     all_tags = {_true_cell(sim, int(t)) for t in sim.tag_ids}
     weeds = set(result.weed_cells)
