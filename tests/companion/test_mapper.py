@@ -115,7 +115,9 @@ def _check_tags_mapped(
 ) -> int:
     """Weed cells are the true tag cells in view, within one cell; detections land on their
     weeds. Returns the number of tags wholly in view."""
-    visible = camera.sim.visible_tags(_sim_pose(pose), margin_px=2.0).tolist()
+    renderer = camera.renderer
+    assert isinstance(renderer, SimRenderer)
+    visible = renderer.sim.visible_tags(_sim_pose(pose), margin_px=2.0).tolist()
     truth_cells = {_true_cell(sim, t) for t in visible}
     all_tags = {_true_cell(sim, int(t)) for t in sim.tag_ids}
     weeds = set(result.weed_cells)
