@@ -21,7 +21,9 @@ What it does, and what it assumes:
   around the requested time (and extrapolates with the last velocity up to
   ``max_extrapolation_s`` past the newest sample), and the roll, pitch and yaw angles linearly
   between the nearest attitude samples (yaw along the shorter way round): the small-angle
-  stand-in for a slerp, exact enough between samples 10-50 ms apart.
+  stand-in for a slerp, exact enough between samples 10-50 ms apart. The samples, the history
+  and the interpolation live in :class:`~companion.autopilot.cache.TelemetryCache` (plain
+  synchronous logic); the adapter stamps each MAVSDK sample and feeds it there.
 - **Frames.** Positions come from MAVSDK's ``position_velocity_ned`` (LOCAL_POSITION_NED): PX4's
   local frame, whose origin is the EKF origin. The adapter *assumes the EKF origin is the home
   position* read from ``telemetry.home()``, which holds for PX4 when the vehicle is armed where its
@@ -30,8 +32,9 @@ What it does, and what it assumes:
   local frame, so the reference is latched on the first home position received and a later change
   is only logged. NED relative to home converts to the field frame with ``mission.frames`` (the
   exact WGS84 tangent planes; the map between the two local frames is affine, so it is computed
-  once as an offset and a 3 x 3 matrix). Yaw is passed through unchanged: the field frame's north
-  and home's north differ by the meridian convergence, about 1e-4 rad per kilometre, ignored.
+  once as an offset and a 3 x 3 matrix: :class:`~companion.autopilot.reference.FieldReference`).
+  Yaw is passed through unchanged: the field frame's north and home's north differ by the
+  meridian convergence, about 1e-4 rad per kilometre, ignored.
 - **Commands.** Every call has a deadline (``command_timeout_s``) and confirms its effect in
   telemetry (armed, the flight mode, the altitude). MAVSDK's ``ActionError`` and
   ``OffboardError`` become :class:`~companion.errors.VehicleError` (their ``TIMEOUT`` results
@@ -55,10 +58,7 @@ import contextlib
 import logging
 import math
 import time
-from collections import deque
-from collections.abc import AsyncIterator, Awaitable, Callable
-from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, SupportsFloat, SupportsIndex, TypeVar
 
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError, System
@@ -72,18 +72,21 @@ from mavsdk.asyncio.plugins.offboard import (
     VelocityNedYaw,
 )
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-from numpy.typing import NDArray
 
+from companion.autopilot.cache import HealthFlags, HomeUpdate, TelemetryCache
 from companion.errors import VehicleError, VehicleTimeout
-from companion.interfaces import Setpoint, VehiclePose, VehicleStatus
-from mission.camera import Attitude
-from mission.frames import FieldFrame, Geodetic
+
+if TYPE_CHECKING:
+    from collections.abc import AsyncIterator, Awaitable, Callable
+
+    from companion.interfaces import Setpoint, VehiclePose, VehicleStatus
+    from mission.frames import FieldFrame, Geodetic
 
 __all__ = ["MavsdkAutopilot"]
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
+_T = TypeVar("_T")
 
 #: Offboard needs setpoints before the switch: this long, at this rate (PX4 wants > 2 Hz and
 #: refuses the switch without a recent setpoint).
@@ -93,78 +96,25 @@ PRESTREAM_RATE_HZ = 20.0
 TAKEOFF_TOLERANCE_M = 0.5
 #: After a refusal, how long to wait for the status text that explains it (s).
 STATUSTEXT_GRACE_S = 0.5
-#: Status texts kept for error messages.
-STATUSTEXT_KEEP = 20
 
 
-@dataclass(frozen=True, slots=True)
-class _Kinematics:
-    """One local position sample: receipt time, NED position and velocity."""
-
-    time_s: float
-    position_ned_m: FloatArray
-    velocity_ned_m_s: FloatArray
-
-
-@dataclass(frozen=True, slots=True)
-class _AttitudeSample:
-    time_s: float
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
-
-
-@dataclass(frozen=True, slots=True)
-class _Reference:
-    """The affine maps between home's NED and the field frame (see the module docstring)."""
-
-    home: Geodetic
-    field_origin_m: FloatArray  # field position of home
-    ned_to_field: FloatArray  # rows: field images of the unit N, E, D vectors
-    ned_origin_m: FloatArray  # NED position of the field origin
-    field_to_ned: FloatArray  # rows: NED images of the unit x, y, z vectors
-
-    @classmethod
-    def at(cls, frame: FieldFrame, home: Geodetic) -> _Reference:
-        zero = np.zeros((1, 3), dtype=np.float64)
-        unit = np.eye(3, dtype=np.float64)
-        field_origin = frame.from_ned_array(zero, home)[0]
-        ned_origin = frame.to_ned_array(zero, home)[0]
-        return cls(
-            home,
-            field_origin,
-            frame.from_ned_array(unit, home) - field_origin,
-            ned_origin,
-            frame.to_ned_array(unit, home) - ned_origin,
-        )
-
-    def field_position(self, ned: FloatArray) -> FloatArray:
-        out: FloatArray = self.field_origin_m + ned @ self.ned_to_field
-        return out
-
-    def field_vector(self, ned: FloatArray) -> FloatArray:
-        out: FloatArray = ned @ self.ned_to_field
-        return out
-
-    def ned_position(self, field_m: FloatArray) -> FloatArray:
-        out: FloatArray = self.ned_origin_m + field_m @ self.field_to_ned
-        return out
-
-    def ned_vector(self, field_m: FloatArray) -> FloatArray:
-        out: FloatArray = field_m @ self.field_to_ned
-        return out
-
-
-def _wrap_pi(angle_rad: float) -> float:
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def _finite_or_none(value: Any) -> float | None:
+def _as_float(value: object) -> float:
+    """A MAVSDK field as a float: NaN if it is not a number (the cache drops NaN)."""
+    if not isinstance(value, (str, bytes, SupportsFloat, SupportsIndex)):
+        return math.nan
     try:
-        number = float(value)
+        return float(value)
     except (TypeError, ValueError):
-        return None
-    return number if math.isfinite(number) else None
+        return math.nan
+
+
+def _health_flags(health: Any) -> HealthFlags:
+    return HealthFlags(
+        global_position_ok=bool(getattr(health, "is_global_position_ok", False)),
+        local_position_ok=bool(getattr(health, "is_local_position_ok", False)),
+        home_position_ok=bool(getattr(health, "is_home_position_ok", False)),
+        armable=bool(getattr(health, "is_armable", False)),
+    )
 
 
 class MavsdkAutopilot:
@@ -209,11 +159,8 @@ class MavsdkAutopilot:
         ):
             raise ValueError(f"telemetry_rate_hz must be > 0 Hz or None, got {telemetry_rate_hz!r}")
         self.url = url
-        self.field_frame = field_frame
         self.system_timeout_s = float(system_timeout_s)
         self.command_timeout_s = float(command_timeout_s)
-        self.pose_history_s = float(pose_history_s)
-        self.max_extrapolation_s = float(max_extrapolation_s)
         self.telemetry_latency_s = float(telemetry_latency_s)
         self.telemetry_rate_hz = telemetry_rate_hz
 
@@ -227,21 +174,35 @@ class MavsdkAutopilot:
         self._closed = False
 
         self._updated = asyncio.Event()
-        self._kinematics: deque[_Kinematics] = deque()
-        self._attitudes: deque[_AttitudeSample] = deque()
-        self._reference: _Reference | None = None
-        self._relative_altitude_m: float | None = None
-        self._position: Any = None
-        self._battery_remaining: float | None = None
-        self._flight_mode = "UNKNOWN"
-        self._armed = False
-        self._in_air = False
-        self._health: Any = None
-        self._connected = False
-        self._home: Geodetic | None = None
-        self._status_texts: deque[tuple[float, str]] = deque(maxlen=STATUSTEXT_KEEP)
-        self._last_update_s = 0.0
+        self._cache = TelemetryCache(
+            field_frame,
+            pose_history_s=pose_history_s,
+            max_extrapolation_s=max_extrapolation_s,
+        )
         self._stream_errors: dict[str, BaseException] = {}
+
+    @property
+    def field_frame(self) -> FieldFrame:
+        """The field frame poses are in and setpoints come in (see :meth:`use_field_frame`)."""
+        return self._cache.field_frame
+
+    @property
+    def pose_history_s(self) -> float:
+        """How far back :meth:`pose_at` can look (s)."""
+        return self._cache.history.pose_history_s
+
+    @pose_history_s.setter
+    def pose_history_s(self, value: float) -> None:
+        self._cache.history.pose_history_s = float(value)
+
+    @property
+    def max_extrapolation_s(self) -> float:
+        """How far past the newest sample :meth:`pose_at` extrapolates (s)."""
+        return self._cache.history.max_extrapolation_s
+
+    @max_extrapolation_s.setter
+    def max_extrapolation_s(self, value: float) -> None:
+        self._cache.history.max_extrapolation_s = float(value)
 
     # --- lifecycle ----------------------------------------------------------------------------
 
@@ -288,7 +249,7 @@ class MavsdkAutopilot:
         self._offboard = OffboardAsync(system)
         # The synchronous plugin behind the async wrapper (see the module docstring).
         self._offboard_sync = getattr(self._offboard, "_plugin", None)
-        self._connected = True
+        self._cache.connected = True
         self._start_streams()
         if self.telemetry_rate_hz is not None:
             await self._set_rates(self.telemetry_rate_hz)
@@ -363,7 +324,7 @@ class MavsdkAutopilot:
         """A sample arrived: wake the waiters; ``from_vehicle`` (not MAVSDK's own connection
         verdict) also counts as the link being alive."""
         if from_vehicle:
-            self._last_update_s = time.monotonic()
+            self._cache.note_update(time.monotonic())
         event, self._updated = self._updated, asyncio.Event()
         event.set()
 
@@ -372,20 +333,14 @@ class MavsdkAutopilot:
 
     def _on_local(self, pv: Any) -> None:
         t = self._stamp()
-        pos = np.array(
-            [pv.position.north_m, pv.position.east_m, pv.position.down_m], dtype=np.float64
+        self._cache.update_kinematics(
+            t,
+            [pv.position.north_m, pv.position.east_m, pv.position.down_m],
+            [pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s],
         )
-        vel = np.array(
-            [pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s], dtype=np.float64
-        )
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
-            return
-        self._kinematics.append(_Kinematics(t, pos, vel))
-        self._trim(self._kinematics, t)
 
     def _on_position(self, position: Any) -> None:
-        self._position = position
-        self._relative_altitude_m = _finite_or_none(position.relative_altitude_m)
+        self._cache.update_relative_altitude(_as_float(position.relative_altitude_m))
 
     def _on_attitude(self, euler: Any) -> None:
         values = (euler.roll_deg, euler.pitch_deg, euler.yaw_deg)
@@ -393,60 +348,47 @@ class MavsdkAutopilot:
             return
         t = self._stamp()
         roll, pitch, yaw = (math.radians(v) for v in values)
-        self._attitudes.append(_AttitudeSample(t, roll, pitch, _wrap_pi(yaw)))
-        self._trim(self._attitudes, t)
-
-    def _trim(self, history: deque[Any], now_s: float) -> None:
-        while len(history) > 2 and history[0].time_s < now_s - self.pose_history_s:
-            history.popleft()
+        self._cache.update_attitude(t, roll, pitch, yaw)
 
     def _on_battery(self, battery: Any) -> None:
-        percent = _finite_or_none(battery.remaining_percent)
-        self._battery_remaining = None if percent is None else min(1.0, max(0.0, percent / 100.0))
+        self._cache.update_battery(_as_float(battery.remaining_percent))
 
     def _on_flight_mode(self, mode: Any) -> None:
-        self._flight_mode = str(getattr(mode, "name", mode))
+        self._cache.flight_mode = str(getattr(mode, "name", mode))
 
     def _on_armed(self, armed: bool) -> None:
-        self._armed = bool(armed)
+        self._cache.armed = bool(armed)
 
     def _on_in_air(self, in_air: bool) -> None:
-        self._in_air = bool(in_air)
+        self._cache.in_air = bool(in_air)
 
     def _on_health(self, health: Any) -> None:
-        self._health = health
+        self._cache.health = _health_flags(health)
 
     def _on_home(self, home: Any) -> None:
-        lat, lon, alt = (
-            _finite_or_none(home.latitude_deg),
-            _finite_or_none(home.longitude_deg),
-            _finite_or_none(home.absolute_altitude_m),
+        cache = self._cache
+        update = cache.update_home(
+            _as_float(home.latitude_deg),
+            _as_float(home.longitude_deg),
+            _as_float(home.absolute_altitude_m),
         )
-        if lat is None or lon is None or alt is None or (lat == 0.0 and lon == 0.0):
-            return
-        point = Geodetic(lat, lon, alt)
-        self._home = point
-        if self._reference is None:
-            self._reference = _Reference.at(self.field_frame, point)
-            log.info("local NED reference latched at home %s", point)
-        elif point != self._reference.home:
-            moved = self.field_frame.from_geodetic_array(point.as_array())[0]
-            latched = self.field_frame.from_geodetic_array(self._reference.home.as_array())[0]
-            if float(np.linalg.norm(moved - latched)) > 0.5:
-                log.warning(
-                    "home moved to %s; the local frame stays referenced to %s (PX4's local "
-                    "origin, the EKF origin, does not move with home)",
-                    point,
-                    self._reference.home,
-                )
+        if update is HomeUpdate.LATCHED:
+            log.info("local NED reference latched at home %s", cache.home)
+        elif update is HomeUpdate.MOVED:
+            log.warning(
+                "home moved to %s; the local frame stays referenced to %s (PX4's local "
+                "origin, the EKF origin, does not move with home)",
+                cache.latest_home,
+                cache.home,
+            )
 
     def _on_status_text(self, text: Any) -> None:
         message = str(getattr(text, "text", text))
-        self._status_texts.append((time.monotonic(), message))
+        self._cache.add_status_text(time.monotonic(), message)
         log.info("vehicle says: %s", message)
 
     def _on_connection(self, connected: bool) -> None:
-        self._connected = bool(connected)
+        self._cache.connected = bool(connected)
         if not connected:
             log.warning("the autopilot on %s is no longer heard", self.url)
 
@@ -467,39 +409,24 @@ class MavsdkAutopilot:
         """Convert to and from ``field_frame`` from now on (e.g. a field frame placed relative to
         the home position, known only after :meth:`wait_home`). The pose history is kept in NED,
         so it converts to the new frame too."""
-        self.field_frame = field_frame
-        if self._reference is not None:
-            self._reference = _Reference.at(field_frame, self._reference.home)
+        self._cache.use_field_frame(field_frame)
 
     # --- reads --------------------------------------------------------------------------------
 
     @property
     def home(self) -> Geodetic | None:
         """The home position the local frame is referenced to (None until it is known)."""
-        return None if self._reference is None else self._reference.home
+        return self._cache.home
 
     def status(self) -> VehicleStatus:
         """The latest of each telemetry stream; ``time_s`` is when the latest sample from the
         vehicle arrived (companion monotonic clock; 0 before the first), so ``now - time_s`` is
         how long the link has been silent."""
-        health = self._health
-        return VehicleStatus(
-            connected=self._connected,
-            armed=self._armed,
-            in_air=self._in_air,
-            flight_mode=self._flight_mode,
-            global_position_ok=bool(getattr(health, "is_global_position_ok", False)),
-            home_position_ok=bool(getattr(health, "is_home_position_ok", False)),
-            armable=bool(getattr(health, "is_armable", False)),
-            battery_remaining=self._battery_remaining,
-            time_s=self._last_update_s,
-        )
+        return self._cache.status()
 
     def pose(self) -> VehiclePose | None:
         """The newest pose received (stamped at receipt), None before the first one."""
-        if not self._kinematics or self._reference is None:
-            return None
-        return self.pose_at(self._kinematics[-1].time_s)
+        return self._cache.pose()
 
     def pose_at(self, time_s: float) -> VehiclePose | None:
         """The pose at ``time_s`` (companion monotonic clock), interpolated in the history.
@@ -507,96 +434,16 @@ class MavsdkAutopilot:
         None if there is no position yet, ``time_s`` is older than the history, or newer than
         the newest sample by more than ``max_extrapolation_s``.
         """
-        ref = self._reference
-        history = self._kinematics
-        if ref is None or not history or not math.isfinite(time_s):
-            return None
-        newest = history[-1]
-        if time_s >= newest.time_s:
-            dt = time_s - newest.time_s
-            if dt > self.max_extrapolation_s:
-                return None
-            pos = newest.position_ned_m + newest.velocity_ned_m_s * dt
-            vel = newest.velocity_ned_m_s
-        else:
-            if time_s < history[0].time_s:
-                return None
-            later = newest
-            earlier = newest
-            for i in range(len(history) - 2, -1, -1):  # newest first: queries are mostly recent
-                earlier = history[i]
-                if earlier.time_s <= time_s:
-                    break
-                later = earlier
-            span = later.time_s - earlier.time_s
-            w = 0.0 if span <= 0 else (time_s - earlier.time_s) / span
-            pos = earlier.position_ned_m + w * (later.position_ned_m - earlier.position_ned_m)
-            vel = earlier.velocity_ned_m_s + w * (later.velocity_ned_m_s - earlier.velocity_ned_m_s)
-        return VehiclePose(
-            time_s=float(time_s),
-            position_m=ref.field_position(pos),
-            velocity_m_s=ref.field_vector(vel),
-            attitude=self._attitude_at(time_s),
-        )
-
-    def _attitude_at(self, time_s: float) -> Attitude:
-        history = self._attitudes
-        if not history:
-            return Attitude()
-        if time_s >= history[-1].time_s:
-            a = history[-1]
-            return Attitude(a.roll_rad, a.pitch_rad, a.yaw_rad)
-        if time_s <= history[0].time_s:
-            a = history[0]
-            return Attitude(a.roll_rad, a.pitch_rad, a.yaw_rad)
-        later = history[-1]
-        earlier = later
-        for i in range(len(history) - 2, -1, -1):
-            earlier = history[i]
-            if earlier.time_s <= time_s:
-                break
-            later = earlier
-        span = later.time_s - earlier.time_s
-        w = 0.0 if span <= 0 else (time_s - earlier.time_s) / span
-        return Attitude(
-            earlier.roll_rad + w * (later.roll_rad - earlier.roll_rad),
-            earlier.pitch_rad + w * (later.pitch_rad - earlier.pitch_rad),
-            _wrap_pi(earlier.yaw_rad + w * _wrap_pi(later.yaw_rad - earlier.yaw_rad)),
-        )
+        return self._cache.pose_at(time_s)
 
     def _describe(self) -> str:
-        s = self.status()
-        health = self._health
-        health_text = (
-            "none yet"
-            if health is None
-            else (
-                f"global position {'ok' if s.global_position_ok else 'NOT ok'}, "
-                f"local position "
-                f"{'ok' if getattr(health, 'is_local_position_ok', False) else 'NOT ok'}, "
-                f"home {'ok' if s.home_position_ok else 'NOT ok'}, "
-                f"armable {'yes' if s.armable else 'NO'}"
-            )
-        )
-        altitude = (
-            "unknown" if self._relative_altitude_m is None else f"{self._relative_altitude_m:.2f} m"
-        )
-        battery = "unknown" if s.battery_remaining is None else f"{s.battery_remaining:.0%}"
-        age = time.monotonic() - s.time_s if s.time_s > 0 else math.inf
-        return (
-            f"last seen: mode {s.flight_mode}, {'armed' if s.armed else 'disarmed'}, "
-            f"{'in air' if s.in_air else 'on ground'}, altitude above home {altitude}, "
-            f"battery {battery}, health: {health_text}, home "
-            f"{'known' if self._home is not None else 'not received'}, "
-            f"{'connected' if s.connected else 'DISCONNECTED'}, latest telemetry {age:.1f} s ago"
-        )
+        return self._cache.describe(time.monotonic())
 
     def _said_since(self, since_s: float) -> list[str]:
-        return [text for t, text in self._status_texts if t >= since_s]
+        return self._cache.said_since(since_s)
 
     def _said(self, since_s: float) -> str:
-        texts = self._said_since(since_s)
-        return "" if not texts else "; the vehicle said: " + " | ".join(repr(t) for t in texts)
+        return self._cache.said(since_s)
 
     # --- waiting ------------------------------------------------------------------------------
 
@@ -631,11 +478,11 @@ class MavsdkAutopilot:
             out = []
             if not s.global_position_ok:
                 out.append("global position")
-            if not s.home_position_ok or self._reference is None:
+            if not s.home_position_ok or self._cache.reference is None:
                 out.append("home position")
             if not s.armable:
                 out.append("armable (pre-arm checks)")
-            if not self._kinematics:
+            if not self._cache.has_position:
                 out.append("local position telemetry")
             return out
 
@@ -653,25 +500,26 @@ class MavsdkAutopilot:
         self._require(self._telemetry)
         await self._wait_until(
             "wait_home",
-            lambda: self._reference is not None,
+            lambda: self._cache.home is not None,
             timeout_s,
             lambda: "home position (HOME_POSITION)",
         )
-        assert self._reference is not None
-        return self._reference.home
+        home = self._cache.home
+        assert home is not None
+        return home
 
     async def wait_landed(self, timeout_s: float, *, disarmed: bool = False) -> None:
         """Wait until the vehicle reports itself on the ground (and disarmed, if asked)."""
         await self._wait_until(
             "wait_landed",
-            lambda: not self._in_air and not (disarmed and self._armed),
+            lambda: not self._cache.in_air and not (disarmed and self._cache.armed),
             timeout_s,
-            lambda: "on the ground" if self._in_air else "disarmed",
+            lambda: "on the ground" if self._cache.in_air else "disarmed",
         )
 
     async def wait_disarmed(self, timeout_s: float) -> None:
         """Wait until the vehicle reports itself disarmed (PX4 disarms by itself after landing)."""
-        await self._wait_until("wait_disarmed", lambda: not self._armed, timeout_s)
+        await self._wait_until("wait_disarmed", lambda: not self._cache.armed, timeout_s)
 
     # --- commands -----------------------------------------------------------------------------
 
@@ -715,14 +563,16 @@ class MavsdkAutopilot:
         """Arm, and wait until telemetry reports it armed."""
         action = self._require(self._action)
         since = await self._command("arm", action.arm)
-        await self._wait_until("arm", lambda: self._armed, self.command_timeout_s, since_s=since)
+        await self._wait_until(
+            "arm", lambda: self._cache.armed, self.command_timeout_s, since_s=since
+        )
 
     async def disarm(self) -> None:
         """Disarm (on the ground; PX4 refuses in the air), and wait until reported disarmed."""
         action = self._require(self._action)
         since = await self._command("disarm", action.disarm)
         await self._wait_until(
-            "disarm", lambda: not self._armed, self.command_timeout_s, since_s=since
+            "disarm", lambda: not self._cache.armed, self.command_timeout_s, since_s=since
         )
 
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
@@ -738,7 +588,7 @@ class MavsdkAutopilot:
         since = await self._command(f"takeoff to {altitude_m:g} m", action.takeoff)
 
         def reached() -> bool:
-            alt = self._relative_altitude_m
+            alt = self._cache.relative_altitude_m
             return alt is not None and abs(alt - altitude_m) < TAKEOFF_TOLERANCE_M
 
         await self._wait_until(
@@ -751,7 +601,7 @@ class MavsdkAutopilot:
     async def _confirm_mode(self, what: str, accept: Callable[[str], bool], since_s: float) -> None:
         await self._wait_until(
             what,
-            lambda: accept(self._flight_mode),
+            lambda: accept(self._cache.flight_mode),
             self.command_timeout_s,
             since_s=since_s,
         )
@@ -776,7 +626,7 @@ class MavsdkAutopilot:
     async def send_setpoint(self, setpoint: Setpoint) -> None:
         """Send one position + velocity + acceleration feedforward + yaw setpoint (field frame
         in, local NED out). Returns once the message is queued; never waits for the vehicle."""
-        ref = self._reference
+        ref = self._cache.reference
         if ref is None:
             raise VehicleError("send_setpoint: no home position yet, so no local frame to use")
         plugin = self._offboard_sync
@@ -844,14 +694,14 @@ class MavsdkAutopilot:
         since = await self._command("land", action.land)
         await self._wait_until(
             "land (flight mode LAND)",
-            lambda: self._flight_mode == "LAND" or not self._in_air,
+            lambda: self._cache.flight_mode == "LAND" or not self._cache.in_air,
             self.command_timeout_s,
             since_s=since,
         )
 
     # --- helpers ------------------------------------------------------------------------------
 
-    def _require(self, thing: Any) -> Any:
+    def _require(self, thing: _T | None) -> _T:
         if thing is None:
             raise VehicleError(
                 "the autopilot is not connected (call connect first)"
