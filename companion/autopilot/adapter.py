@@ -58,7 +58,7 @@ import contextlib
 import logging
 import math
 import time
-from typing import TYPE_CHECKING, Any, SupportsFloat, SupportsIndex, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError, System
@@ -73,11 +73,12 @@ from mavsdk.asyncio.plugins.offboard import (
 )
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from companion.autopilot.cache import HealthFlags, HomeUpdate, TelemetryCache
+from companion.autopilot.cache import TelemetryCache
+from companion.autopilot.streams import TelemetryStreams
 from companion.errors import VehicleError, VehicleTimeout
 
 if TYPE_CHECKING:
-    from collections.abc import AsyncIterator, Awaitable, Callable
+    from collections.abc import Awaitable, Callable
 
     from companion.interfaces import Setpoint, VehiclePose, VehicleStatus
     from mission.frames import FieldFrame, Geodetic
@@ -96,25 +97,6 @@ PRESTREAM_RATE_HZ = 20.0
 TAKEOFF_TOLERANCE_M = 0.5
 #: After a refusal, how long to wait for the status text that explains it (s).
 STATUSTEXT_GRACE_S = 0.5
-
-
-def _as_float(value: object) -> float:
-    """A MAVSDK field as a float: NaN if it is not a number (the cache drops NaN)."""
-    if not isinstance(value, (str, bytes, SupportsFloat, SupportsIndex)):
-        return math.nan
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return math.nan
-
-
-def _health_flags(health: Any) -> HealthFlags:
-    return HealthFlags(
-        global_position_ok=bool(getattr(health, "is_global_position_ok", False)),
-        local_position_ok=bool(getattr(health, "is_local_position_ok", False)),
-        home_position_ok=bool(getattr(health, "is_home_position_ok", False)),
-        armable=bool(getattr(health, "is_armable", False)),
-    )
 
 
 class MavsdkAutopilot:
@@ -161,7 +143,6 @@ class MavsdkAutopilot:
         self.url = url
         self.system_timeout_s = float(system_timeout_s)
         self.command_timeout_s = float(command_timeout_s)
-        self.telemetry_latency_s = float(telemetry_latency_s)
         self.telemetry_rate_hz = telemetry_rate_hz
 
         self._sdk: Mavsdk | None = None
@@ -170,21 +151,30 @@ class MavsdkAutopilot:
         self._action: ActionAsync | None = None
         self._offboard: OffboardAsync | None = None
         self._offboard_sync: Any = None
-        self._tasks: list[asyncio.Task[None]] = []
         self._closed = False
 
-        self._updated = asyncio.Event()
         self._cache = TelemetryCache(
             field_frame,
             pose_history_s=pose_history_s,
             max_extrapolation_s=max_extrapolation_s,
         )
-        self._stream_errors: dict[str, BaseException] = {}
+        self._streams = TelemetryStreams(
+            self._cache, url=url, telemetry_latency_s=telemetry_latency_s, log=log
+        )
 
     @property
     def field_frame(self) -> FieldFrame:
         """The field frame poses are in and setpoints come in (see :meth:`use_field_frame`)."""
         return self._cache.field_frame
+
+    @property
+    def telemetry_latency_s(self) -> float:
+        """How far the telemetry stamps are moved back (s)."""
+        return self._streams.telemetry_latency_s
+
+    @telemetry_latency_s.setter
+    def telemetry_latency_s(self, value: float) -> None:
+        self._streams.telemetry_latency_s = float(value)
 
     @property
     def pose_history_s(self) -> float:
@@ -250,21 +240,18 @@ class MavsdkAutopilot:
         # The synchronous plugin behind the async wrapper (see the module docstring).
         self._offboard_sync = getattr(self._offboard, "_plugin", None)
         self._cache.connected = True
-        self._start_streams()
+        self._streams.start(self._telemetry, system)
         if self.telemetry_rate_hz is not None:
-            await self._set_rates(self.telemetry_rate_hz)
+            await self._streams.set_rates(
+                self._telemetry, self.telemetry_rate_hz, self.command_timeout_s
+            )
         log.info("connected to an autopilot on %s", self.url)
 
     async def close(self) -> None:
         """Stop following telemetry and release MAVSDK. Idempotent; does not command the vehicle
         (make it safe first: stop offboard, then hold or land)."""
         self._closed = True
-        tasks, self._tasks = self._tasks, []
-        for task in tasks:
-            task.cancel()
-        for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
+        await self._streams.stop()
         for plugin in (self._telemetry, self._action, self._offboard):
             if plugin is not None:
                 with contextlib.suppress(Exception):
@@ -275,135 +262,6 @@ class MavsdkAutopilot:
         self._system = None
         if sdk is not None:
             sdk.destroy()
-
-    # --- telemetry ----------------------------------------------------------------------------
-
-    def _start_streams(self) -> None:
-        tel = self._require(self._telemetry)
-        system = self._require(self._system)
-        streams: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
-            ("position_velocity_ned", tel.subscribe_position_velocity_ned, self._on_local),
-            ("position", tel.subscribe_position, self._on_position),
-            ("attitude_euler", tel.subscribe_attitude_euler, self._on_attitude),
-            ("battery", tel.subscribe_battery, self._on_battery),
-            ("flight_mode", tel.subscribe_flight_mode, self._on_flight_mode),
-            ("armed", tel.subscribe_armed, self._on_armed),
-            ("in_air", tel.subscribe_in_air, self._on_in_air),
-            ("health", tel.subscribe_health, self._on_health),
-            ("home", tel.subscribe_home, self._on_home),
-            ("status_text", tel.subscribe_status_text, self._on_status_text),
-            ("connection", system.is_connected_state, self._on_connection),
-        ]
-        for name, subscribe, handler in streams:
-            task = asyncio.create_task(
-                self._follow(name, subscribe, handler), name=f"mavsdk-{name}"
-            )
-            self._tasks.append(task)
-
-    async def _follow(
-        self,
-        name: str,
-        subscribe: Callable[[], AsyncIterator[Any]],
-        handler: Callable[[Any], None],
-    ) -> None:
-        try:
-            async for value in subscribe():
-                try:
-                    handler(value)
-                except Exception:  # a bad sample must not end the stream
-                    log.exception("telemetry %s: cannot use sample %r", name, value)
-                    continue
-                self._touch(from_vehicle=name != "connection")
-        except asyncio.CancelledError:
-            raise
-        except Exception as exc:
-            self._stream_errors[name] = exc
-            log.exception("telemetry stream %s ended", name)
-
-    def _touch(self, *, from_vehicle: bool) -> None:
-        """A sample arrived: wake the waiters; ``from_vehicle`` (not MAVSDK's own connection
-        verdict) also counts as the link being alive."""
-        if from_vehicle:
-            self._cache.note_update(time.monotonic())
-        event, self._updated = self._updated, asyncio.Event()
-        event.set()
-
-    def _stamp(self) -> float:
-        return time.monotonic() - self.telemetry_latency_s
-
-    def _on_local(self, pv: Any) -> None:
-        t = self._stamp()
-        self._cache.update_kinematics(
-            t,
-            [pv.position.north_m, pv.position.east_m, pv.position.down_m],
-            [pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s],
-        )
-
-    def _on_position(self, position: Any) -> None:
-        self._cache.update_relative_altitude(_as_float(position.relative_altitude_m))
-
-    def _on_attitude(self, euler: Any) -> None:
-        values = (euler.roll_deg, euler.pitch_deg, euler.yaw_deg)
-        if not all(math.isfinite(v) for v in values):
-            return
-        t = self._stamp()
-        roll, pitch, yaw = (math.radians(v) for v in values)
-        self._cache.update_attitude(t, roll, pitch, yaw)
-
-    def _on_battery(self, battery: Any) -> None:
-        self._cache.update_battery(_as_float(battery.remaining_percent))
-
-    def _on_flight_mode(self, mode: Any) -> None:
-        self._cache.flight_mode = str(getattr(mode, "name", mode))
-
-    def _on_armed(self, armed: bool) -> None:
-        self._cache.armed = bool(armed)
-
-    def _on_in_air(self, in_air: bool) -> None:
-        self._cache.in_air = bool(in_air)
-
-    def _on_health(self, health: Any) -> None:
-        self._cache.health = _health_flags(health)
-
-    def _on_home(self, home: Any) -> None:
-        cache = self._cache
-        update = cache.update_home(
-            _as_float(home.latitude_deg),
-            _as_float(home.longitude_deg),
-            _as_float(home.absolute_altitude_m),
-        )
-        if update is HomeUpdate.LATCHED:
-            log.info("local NED reference latched at home %s", cache.home)
-        elif update is HomeUpdate.MOVED:
-            log.warning(
-                "home moved to %s; the local frame stays referenced to %s (PX4's local "
-                "origin, the EKF origin, does not move with home)",
-                cache.latest_home,
-                cache.home,
-            )
-
-    def _on_status_text(self, text: Any) -> None:
-        message = str(getattr(text, "text", text))
-        self._cache.add_status_text(time.monotonic(), message)
-        log.info("vehicle says: %s", message)
-
-    def _on_connection(self, connected: bool) -> None:
-        self._cache.connected = bool(connected)
-        if not connected:
-            log.warning("the autopilot on %s is no longer heard", self.url)
-
-    async def _set_rates(self, rate_hz: float) -> None:
-        tel = self._require(self._telemetry)
-        for setter in (
-            tel.set_rate_position_velocity_ned,
-            tel.set_rate_position,
-            tel.set_rate_attitude_euler,
-        ):
-            try:
-                async with asyncio.timeout(self.command_timeout_s):
-                    await setter(rate_hz)
-            except (MavsdkError, TimeoutError) as exc:
-                log.warning("could not set a telemetry rate of %g Hz: %s", rate_hz, exc)
 
     def use_field_frame(self, field_frame: FieldFrame) -> None:
         """Convert to and from ``field_frame`` from now on (e.g. a field frame placed relative to
@@ -460,7 +318,7 @@ class MavsdkAutopilot:
         try:
             async with asyncio.timeout(timeout_s):
                 while not predicate():
-                    await self._updated.wait()
+                    await self._streams.wait_update()
         except TimeoutError as exc:
             lack = f" (missing: {missing()})" if missing is not None else ""
             said = self._said(since_s) if since_s is not None else ""
@@ -556,7 +414,7 @@ class MavsdkAutopilot:
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(STATUSTEXT_GRACE_S):
                     while not self._said_since(since_s):
-                        await self._updated.wait()
+                        await self._streams.wait_update()
         return self._said(since_s)
 
     async def arm(self) -> None:
