@@ -8,11 +8,11 @@ What it does, and what it assumes:
   ``serial:///dev/ttyX:921600``) and ``first_autopilot`` with the caller's deadline.
 - **Telemetry.** One background task per MAVSDK stream (local position and velocity, global
   position, attitude, battery, flight mode, armed, in air, health, home, status texts, connection
-  state) keeps the latest value of each. Every sample is stamped with ``time.monotonic()`` when
-  the event loop takes it from MAVSDK's queue. The stamp is therefore *late* by the link's
-  latency (microseconds on loopback, a few milliseconds on a 921600 baud serial link), MAVSDK's
-  decoding, and the event loop's delay in running the task (well under a millisecond on an idle
-  loop, up to the longest blocking step of a busy one), plus whatever estimator delay the
+  state; :mod:`companion.autopilot.streams`) keeps the latest value of each. Every sample is stamped
+  with ``time.monotonic()`` when the event loop takes it from MAVSDK's queue. The stamp is therefore
+  *late* by the link's latency (microseconds on loopback, a few milliseconds on a 921600 baud serial
+  link), MAVSDK's decoding, and the event loop's delay in running the task (well under a millisecond
+  on an idle loop, up to the longest blocking step of a busy one), plus whatever estimator delay the
   autopilot has; and samples come only at the stream's rate (PX4 sends LOCAL_POSITION_NED at
   30-50 Hz on an onboard link, ATTITUDE at 50-100 Hz). MAVSDK does not expose the autopilot's own
   timestamps of LOCAL_POSITION_NED, so the adapter cannot measure this latency; when it is known
