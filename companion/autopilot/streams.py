@@ -69,7 +69,7 @@ class TelemetryStreams:
         self._cache = cache
         self._url = url
         self.telemetry_latency_s = float(telemetry_latency_s)
-        self._log = log if log is not None else logging.getLogger(__name__)
+        self._logger = log if log is not None else logging.getLogger(__name__)
         self._tasks: list[asyncio.Task[None]] = []
         self._updated = asyncio.Event()
         self.errors: dict[str, BaseException] = {}
@@ -117,7 +117,7 @@ class TelemetryStreams:
                 async with asyncio.timeout(timeout_s):
                     await setter(rate_hz)
             except (MavsdkError, TimeoutError) as exc:
-                self._log.warning("could not set a telemetry rate of %g Hz: %s", rate_hz, exc)
+                self._logger.warning("could not set a telemetry rate of %g Hz: %s", rate_hz, exc)
 
     async def wait_update(self) -> None:
         """Return when the next sample (of any stream) has been taken in."""
@@ -135,15 +135,15 @@ class TelemetryStreams:
             async for value in subscribe():
                 try:
                     handler(value)
-                except Exception:  # noqa: BLE001 - a bad sample must not end the stream (logged)
-                    self._log.exception("telemetry %s: cannot use sample %r", name, value)
+                except Exception:  # a bad sample must not end the stream
+                    self._logger.exception("telemetry %s: cannot use sample %r", name, value)
                     continue
                 self._touch(from_vehicle=name != "connection")
         except asyncio.CancelledError:
             raise
-        except Exception as exc:  # noqa: BLE001 - MAVSDK's stream died: logged and kept
+        except Exception as exc:
             self.errors[name] = exc
-            self._log.exception("telemetry stream %s ended", name)
+            self._logger.exception("telemetry stream %s ended", name)
 
     def _touch(self, *, from_vehicle: bool) -> None:
         """A sample arrived: wake the waiters; ``from_vehicle`` (not MAVSDK's own connection
@@ -200,9 +200,9 @@ class TelemetryStreams:
             _as_float(home.absolute_altitude_m),
         )
         if update is HomeUpdate.LATCHED:
-            self._log.info("local NED reference latched at home %s", cache.home)
+            self._logger.info("local NED reference latched at home %s", cache.home)
         elif update is HomeUpdate.MOVED:
-            self._log.warning(
+            self._logger.warning(
                 "home moved to %s; the local frame stays referenced to %s (PX4's local "
                 "origin, the EKF origin, does not move with home)",
                 cache.latest_home,
@@ -212,9 +212,9 @@ class TelemetryStreams:
     def _on_status_text(self, text: Any) -> None:
         message = str(getattr(text, "text", text))
         self._cache.add_status_text(time.monotonic(), message)
-        self._log.info("vehicle says: %s", message)
+        self._logger.info("vehicle says: %s", message)
 
     def _on_connection(self, connected: bool) -> None:
         self._cache.connected = bool(connected)
         if not connected:
-            self._log.warning("the autopilot on %s is no longer heard", self._url)
+            self._logger.warning("the autopilot on %s is no longer heard", self._url)

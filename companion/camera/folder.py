@@ -95,11 +95,9 @@ class FolderCamera:
             out = np.asarray(cv2.cvtColor(out, cv2.COLOR_BGRA2BGR))
         return out, t
 
-    async def capture(
-        self,
-        pose: VehiclePose | None = None,  # noqa: ARG002 - the protocol's; a real camera ignores it
-    ) -> CameraFrame:
+    async def capture(self, pose: VehiclePose | None = None) -> CameraFrame:
         """The next image of the folder; ``pose`` is ignored."""
+        del pose  # the Camera protocol's argument: a real camera ignores it
         if self._next >= len(self.files):
             if not self.loop:
                 raise ReplayFinishedError(

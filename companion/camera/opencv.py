@@ -101,11 +101,9 @@ class OpenCvCamera:
         """Open the device now (idempotent), within ``open_timeout_s``."""
         await self._worker.run(self._open_blocking, self._open_timeout_s, f"opening {self.name}")
 
-    async def capture(
-        self,
-        pose: VehiclePose | None = None,  # noqa: ARG002 - the protocol's; a real camera ignores it
-    ) -> CameraFrame:
+    async def capture(self, pose: VehiclePose | None = None) -> CameraFrame:
         """The next frame from the device; ``pose`` is ignored."""
+        del pose  # the Camera protocol's argument: a real camera ignores it
         deadline = self._timeout_s + (0.0 if self._cap is not None else self._open_timeout_s)
         try:
             image, t = await self._worker.run(

@@ -58,7 +58,7 @@ class CameraWorker:
                 return
             try:
                 result = fn()
-            except BaseException as exc:  # noqa: BLE001 - everything goes to the waiting caller
+            except BaseException as exc:  # noqa: BLE001 - all of it goes to the waiting caller
                 fut.set_exception(exc)
             else:
                 fut.set_result(result)
