@@ -9,7 +9,6 @@ Eq. 6.1-6.4, as ``mission.camera`` uses it.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, get_args
@@ -21,6 +20,7 @@ from numpy.typing import NDArray
 from companion.errors import FlightConfigError
 from mission.camera import CameraIntrinsics, CameraMount
 from mission.errors import ConfigError
+from mission.validate import is_int, is_real
 
 __all__ = ["Calibration", "CameraConfig", "CameraSource", "intrinsics_of", "load_calibration"]
 
@@ -64,7 +64,7 @@ class CameraConfig:
                 f"camera.source must be one of {', '.join(map(repr, _SOURCES))}, "
                 f"got {self.source!r}"
             )
-        if not (_is_int(self.device) and 0 <= self.device <= 1023):
+        if not (is_int(self.device) and 0 <= self.device <= 1023):
             raise FlightConfigError(
                 f"camera.device must be a device index in 0..1023, got {self.device!r}"
             )
@@ -84,11 +84,11 @@ class CameraConfig:
             )
         for key in ("width_px", "height_px"):
             value = getattr(self, key)
-            if not (_is_int(value) and 16 <= value <= 16384):
+            if not (is_int(value) and 16 <= value <= 16384):
                 raise FlightConfigError(
                     f"camera.{key} must be an integer number of pixels in 16..16384, got {value!r}"
                 )
-        if not (_is_real(self.hfov_deg) and 0.0 < self.hfov_deg < 180.0):
+        if not (is_real(self.hfov_deg) and 0.0 < self.hfov_deg < 180.0):
             raise FlightConfigError(
                 f"camera.hfov_deg must lie in (0, 180) degrees, got {self.hfov_deg!r}"
             )
@@ -101,7 +101,7 @@ class CameraConfig:
             )
         for key, hi in (("timeout_s", 60.0), ("open_timeout_s", 120.0)):
             value = getattr(self, key)
-            if not (_is_real(value) and 0.0 < value <= hi):
+            if not (is_real(value) and 0.0 < value <= hi):
                 raise FlightConfigError(f"camera.{key} must lie in (0, {hi}] s, got {value!r}")
         if not isinstance(self.loop, bool):
             raise FlightConfigError(f"camera.loop must be true or false, got {self.loop!r}")
@@ -116,14 +116,6 @@ class CameraConfig:
             return load_calibration(Path(self.intrinsics_file), self.width_px, self.height_px)
         k = CameraIntrinsics.from_fov(self.width_px, self.height_px, self.hfov_deg)
         return Calibration(k.matrix, np.zeros(5), self.width_px, self.height_px)
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_real(value: object) -> bool:
-    return _is_int(value) or (isinstance(value, float) and math.isfinite(value))
 
 
 @dataclass(frozen=True, slots=True)

@@ -8,11 +8,11 @@ detector runs on OpenCV's global thread pool). :class:`Detector` names the imple
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from enum import StrEnum
 
 from companion.errors import FlightConfigError
+from mission.validate import is_int, is_real
 
 __all__ = [
     "APRILTAG_FAMILIES",
@@ -78,31 +78,25 @@ class AprilTagConfig:
                 f"classifier.family must be one of {', '.join(sorted(APRILTAG_FAMILIES))}, "
                 f"got {self.family!r}"
             )
-        if not (_is_real(self.quad_decimate) and 1.0 <= self.quad_decimate <= 8.0):
+        if not (is_real(self.quad_decimate) and 1.0 <= self.quad_decimate <= 8.0):
             raise FlightConfigError(
                 f"classifier.quad_decimate must lie in [1, 8], got {self.quad_decimate!r}"
             )
-        if not (_is_int(self.threads) and 1 <= self.threads <= 64):
+        if not (is_int(self.threads) and 1 <= self.threads <= 64):
             raise FlightConfigError(f"classifier.threads must be in 1..64, got {self.threads!r}")
-        if not (_is_real(self.min_decision_margin) and self.min_decision_margin >= 0.0):
+        if not (is_real(self.min_decision_margin) and self.min_decision_margin >= 0.0):
             raise FlightConfigError(
                 "classifier.min_decision_margin must be a number >= 0, got "
                 f"{self.min_decision_margin!r}"
             )
-        if not (_is_int(self.max_hamming) and 0 <= self.max_hamming <= 2):
+        if not (is_int(self.max_hamming) and 0 <= self.max_hamming <= 2):
             raise FlightConfigError(
                 f"classifier.max_hamming must be in 0..2, got {self.max_hamming!r}"
             )
-        if not (_is_real(self.decode_sharpening) and 0.0 <= self.decode_sharpening <= 1.0):
+        if not (is_real(self.decode_sharpening) and 0.0 <= self.decode_sharpening <= 1.0):
             raise FlightConfigError(
                 "classifier.decode_sharpening must lie in [0, 1], got "
                 f"{self.decode_sharpening!r}"
             )
 
 
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_real(value: object) -> bool:
-    return _is_int(value) or (isinstance(value, float) and math.isfinite(value))
