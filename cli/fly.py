@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from cli.options import parse_field
+from cli.options import TAG_WEEDS, parse_field, positive, seed
 from companion.config import FlightConfig, flight_config_from_dict, merge_tables, read_toml
 from companion.errors import CompanionError
 from companion.logs import setup_logging
@@ -91,8 +91,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--config", required=True, type=Path, help="flight configuration (TOML)")
     p.add_argument("--camera", choices=["config", "sim"], default="config",
                    help="'sim': render the camera from telemetry over a simulated field")
-    p.add_argument("--seed", type=int, help="simulated field seed (with --camera sim)")
-    p.add_argument("--weeds", type=int, default=60, help="simulated weeds (with --camera sim)")
+    p.add_argument("--seed", type=seed, help="simulated field seed (with --camera sim)")
+    p.add_argument("--weeds", type=TAG_WEEDS, default=60,
+                   help="simulated weeds (with --camera sim)")
     p.add_argument("--out", type=Path, help="records directory (overrides [records])")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_run_fly)
@@ -104,10 +105,10 @@ def add_parser(subparsers: Any) -> None:
         "companion app; fly a whole survey through MAVSDK with a live progress display, and "
         "print where the records are.",
     )
-    s.add_argument("--budget-s", type=float, help="survey budget (default 120)")
+    s.add_argument("--budget-s", type=positive(float), help="survey budget (default 120)")
     s.add_argument("--field-m", type=parse_field, metavar="W[xH]", help="default 30x30")
-    s.add_argument("--seed", type=int, default=0, help="field and planner seed")
-    s.add_argument("--weeds", type=int, default=60, help="AprilTag weeds in the field")
+    s.add_argument("--seed", type=seed, default=0, help="field and planner seed")
+    s.add_argument("--weeds", type=TAG_WEEDS, default=60, help="AprilTag weeds in the field")
     s.add_argument("--out", type=Path, help="records directory (default runs/sitl)")
     s.add_argument("--config", type=Path, help="TOML overriding the embedded mission")
     s.add_argument("--quiet", action="store_true")

@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import argparse
+import math
+import os
+import tempfile
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from collections.abc import Callable
+    from pathlib import Path
 
-__all__ = ["parse_field", "positive"]
+#: The longest field side a command accepts (as companion.config's limit for flights).
+MAX_FIELD_SIDE_M = 5000.0
+
+__all__ = ["TAG_WEEDS", "int_in", "parse_field", "positive", "seed", "writable_directory"]
 
 
 def parse_field(text: str) -> tuple[float, float]:
@@ -18,8 +25,9 @@ def parse_field(text: str) -> tuple[float, float]:
         values = [float(p) for p in parts]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected W or WxH in metres, got {text!r}") from None
-    if len(values) not in (1, 2) or not all(v > 0 for v in values):
-        raise argparse.ArgumentTypeError(f"expected W or WxH with positive sizes, got {text!r}")
+    if len(values) not in (1, 2) or not all(0 < v <= MAX_FIELD_SIDE_M for v in values):
+        raise argparse.ArgumentTypeError(
+            f"expected W or WxH with sizes in (0, {MAX_FIELD_SIDE_M:g}] m, got {text!r}")
     return (values[0], values[-1])
 
 
@@ -31,8 +39,43 @@ def positive(kind: type[float] | type[int]) -> Callable[[str], float]:
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a {kind.__name__}, got {text!r}") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
         return value
 
     return parse
+
+
+def int_in(lo: int, hi: int, what: str = "an integer") -> Callable[[str], int]:
+    """An argparse type: an integer in ``[lo, hi]``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be in [{lo}, {hi}], got {value}")
+        return value
+
+    return parse
+
+
+#: A seed: numpy's SeedSequence takes any non-negative integer; 2^32 - 1 is plenty and prints.
+seed = int_in(0, 2**32 - 1, "a non-negative integer seed")
+
+#: Simulated AprilTag weeds: the tag36h11 family has 587 distinct ids.
+TAG_WEEDS = int_in(0, 587, "a number of weeds")
+
+
+def writable_directory(path: Path) -> str | None:
+    """Why ``path`` cannot hold a command's output (``None`` if it can): it is created if
+    missing, and a file is written in it and removed."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=path, prefix=".weedscout-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return None

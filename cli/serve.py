@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from cli.fly import sim_renderer
+from cli.options import TAG_WEEDS, seed
 from companion.config import flight_config_from_dict, load_flight_config, merge_tables
 from companion.errors import CompanionError
 from companion.logs import setup_logging
@@ -38,8 +39,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--connect", metavar="URL", help="override [vehicle] url")
     p.add_argument("--camera", choices=["config", "sim"], default="config",
                    help="'sim': a simulated camera over a seeded field (for SITL and mocks)")
-    p.add_argument("--seed", type=int, default=0, help="simulated field seed (--camera sim)")
-    p.add_argument("--weeds", type=int, default=60, help="simulated weeds (--camera sim)")
+    p.add_argument("--seed", type=seed, default=0, help="simulated field seed (--camera sim)")
+    p.add_argument("--weeds", type=TAG_WEEDS, default=60, help="simulated weeds (--camera sim)")
     p.set_defaults(func=_run_serve)
     for command, text in (("start", "start the survey"), ("abort", "end the survey now"),
                           ("pause", "hover and stop the budget clock"),

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from cli.options import parse_field, positive
+from cli.options import int_in, parse_field, positive, seed, writable_directory
 from companion.config import load_mission_config
 from evaluation.simulate import summary_table, trial_record, variant_label, write_record
 from mission.errors import ConfigError
@@ -50,8 +50,9 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument("--planner", choices=[k.value for k in PlannerKind], default="ipp")
     add_common_options(p)
-    p.add_argument("--seed", type=int, default=0, help="field and mission seed (default 0)")
-    p.add_argument("--weeds", type=int, help="number of weeds (default: 50 to 250 from the seed)")
+    p.add_argument("--seed", type=seed, default=0, help="field and mission seed (default 0)")
+    p.add_argument("--weeds", type=int_in(0, 1_000_000),
+                   help="number of weeds (default: 50 to 250 from the seed)")
     p.add_argument("--out", type=Path, help="output directory (default runs/simulate-SEED)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -82,10 +83,11 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"weedscout simulate: error: {exc}", file=sys.stderr)
         return 2
-    if args.weeds is not None and args.weeds < 0:
-        print("weedscout simulate: error: --weeds must be >= 0", file=sys.stderr)
-        return 2
     out: Path = args.out or Path("runs") / f"simulate-{args.seed}"
+    problem = writable_directory(out)
+    if problem is not None:  # before the mission, not after it
+        print(f"weedscout simulate: error: --out {out}: {problem}", file=sys.stderr)
+        return 2
     budget = config.simulation.budget_s
     bar = None if args.quiet else _progress_bar(budget, f"{args.planner} seed {args.seed}")
 

@@ -22,7 +22,7 @@ from mission.errors import ConfigError
 from mission.experiment import PlannerKind
 from mission.field import Field
 from mission.frames import NED, FieldFrame, Geodetic, geodetic_to_ned_array, ned_to_geodetic
-from mission.validate import positive
+from mission.validate import is_int, is_real, positive
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -43,6 +43,7 @@ __all__ = [
     "ServiceConfig",
     "SetpointConfig",
     "VehicleLinkConfig",
+    "check_consistency",
     "flight_config_from_dict",
     "load_flight_config",
     "load_mission_config",
@@ -165,6 +166,9 @@ def _check_latlon(key: str, lat: float, lon: float) -> None:
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
         raise ConfigError(f"{key} must be a latitude in [-90, 90] and longitude in [-180, 180], "
                           f"got ({lat}, {lon})")
+    if abs(lat) < NULL_ISLAND_DEG and abs(lon) < NULL_ISLAND_DEG:
+        raise ConfigError(f"{key} is ({lat}, {lon}), the 0, 0 of an unset position: give the "
+                          "field's real corner")
 
 
 class EndAction(StrEnum):
@@ -186,6 +190,8 @@ class MissionSection:
 
     def __post_init__(self) -> None:
         _positive("mission", self, "budget_s", "takeoff_altitude_m")
+        if not (is_int(self.seed) and 0 <= self.seed < 2**63):
+            raise ConfigError(f"mission.seed must be an integer in [0, 2^63), got {self.seed!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -213,8 +219,10 @@ class SetpointConfig:
     rate_hz: float = 20.0
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.rate_hz, (int, float)) and 2.0 <= self.rate_hz <= 50.0):
-            raise ConfigError(f"setpoints.rate_hz must be in [2, 50] Hz, got {self.rate_hz!r}")
+        lo, hi = SETPOINT_RATE_RANGE_HZ
+        if not (is_real(self.rate_hz) and lo <= self.rate_hz <= hi):
+            raise ConfigError(f"setpoints.rate_hz must be in [{lo:g}, {hi:g}] Hz, got "
+                              f"{self.rate_hz!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -353,8 +361,57 @@ class FlightConfig:
     raw: dict[str, Any] = dataclasses.field(default_factory=dict, compare=False, repr=False)
 
 
+#: Limits of what a flight configuration may ask for, whatever the vehicle: a multirotor survey
+#: is not longer than an hour, a field not wider than a few kilometres, and no PX4 multirotor
+#: flies faster than MPC_XY_VEL_MAX's upper bound (20 m/s) or accelerates harder than
+#: MPC_ACC_HOR's (15 m/s^2). The vehicle's own parameters are checked before arming.
+MAX_BUDGET_S = 3600.0
+MAX_FIELD_SIDE_M = 5000.0
+MAX_SPEED_M_S = 20.0
+MAX_ACCEL_M_S2 = 15.0
+#: Closer than this to (0, 0) in both latitude and longitude, a position is taken as unset.
+NULL_ISLAND_DEG = 1e-3
+#: The setpoint streamer's range (companion.streamer.MIN_RATE_HZ, MAX_RATE_HZ).
+SETPOINT_RATE_RANGE_HZ = (5.0, 50.0)
+
+
+def check_consistency(config: FlightConfig) -> None:
+    """Settings that are each valid but not together, or not plausible for a multirotor survey;
+    ``ConfigError`` names the settings and the allowed range."""
+    safety = config.safety
+    band = f"[{safety.min_altitude_m:g}, {safety.max_altitude_m:g}] m (the safety band)"
+
+    def in_band(key: str, altitude_m: float) -> None:
+        if not safety.min_altitude_m <= altitude_m <= safety.max_altitude_m:
+            raise ConfigError(f"{key} = {altitude_m:g} m is outside safety.min_altitude_m .. "
+                              f"safety.max_altitude_m = {band}")
+
+    in_band("mission.takeoff_altitude_m", config.mission.takeoff_altitude_m)
+    lattice = config.planning.lattice
+    in_band("lattice.min_altitude_m", lattice.min_altitude_m)
+    in_band("lattice.max_altitude_m", lattice.max_altitude_m)
+    if config.mission.budget_s > MAX_BUDGET_S:
+        raise ConfigError(f"mission.budget_s = {config.mission.budget_s:g} s is more than a "
+                          f"multirotor flies: at most {MAX_BUDGET_S:g} s")
+    limits = config.planning.flight
+    if limits.speed_m_s > MAX_SPEED_M_S:
+        raise ConfigError(f"flight.speed_m_s = {limits.speed_m_s:g} m/s is beyond any PX4 "
+                          f"multirotor: at most {MAX_SPEED_M_S:g} m/s (MPC_XY_VEL_MAX)")
+    if limits.accel_m_s2 > MAX_ACCEL_M_S2:
+        raise ConfigError(f"flight.accel_m_s2 = {limits.accel_m_s2:g} m/s^2 is beyond any PX4 "
+                          f"multirotor: at most {MAX_ACCEL_M_S2:g} m/s^2 (MPC_ACC_HOR)")
+    field = config.planning.field
+    if max(field.width_m, field.height_m) > MAX_FIELD_SIDE_M:
+        raise ConfigError(f"the field is {field.width_m:g} x {field.height_m:g} m: at most "
+                          f"{MAX_FIELD_SIDE_M:g} m a side")
+    lo, hi = SETPOINT_RATE_RANGE_HZ
+    if not lo <= config.setpoints.rate_hz <= hi:
+        raise ConfigError(f"setpoints.rate_hz must be in [{lo:g}, {hi:g}] Hz, got "
+                          f"{config.setpoints.rate_hz!r}")
+
+
 def flight_config_from_dict(data: dict[str, Any]) -> FlightConfig:
-    """Validate a parsed flight configuration."""
+    """Validate a parsed flight configuration: each table, then the tables together."""
     if not isinstance(data, dict):
         raise ConfigError("configuration must be a table of tables")
     tables = _companion_tables()
@@ -369,7 +426,9 @@ def flight_config_from_dict(data: dict[str, Any]) -> FlightConfig:
     }
     _, field, _ = geo.resolve()  # the mapped rectangle's size does not depend on the altitude
     planning = planning.replace(field=field)
-    return FlightConfig(geo_field=geo, planning=planning, raw=data, **sections)
+    config = FlightConfig(geo_field=geo, planning=planning, raw=data, **sections)
+    check_consistency(config)
+    return config
 
 
 def load_flight_config(path: Path) -> FlightConfig:

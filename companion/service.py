@@ -145,6 +145,10 @@ def mark_interrupted(found: Interrupted, note: str) -> None:
     atomic_write(path, json.dumps(summary, indent=1).encode("utf-8"))
 
 
+#: A control request's reason is recorded; longer ones are cut to this.
+MAX_REASON_CHARS = 256
+
+
 class ControlServer:
     """The local control socket: one JSON line in (``{"command": "start"}``), one JSON line out.
 
@@ -172,22 +176,33 @@ class ControlServer:
         with contextlib.suppress(FileNotFoundError):
             self.path.unlink()
 
+    def _reply(self, line: bytes) -> dict[str, Any]:
+        """The answer to one request line: the handler's, or an error that says what is wrong."""
+        try:
+            request = json.loads(line)
+            command = request["command"]
+            if command not in CONTROL_COMMANDS:
+                raise ValueError(command)
+            reason = request.get("reason") or "local"
+            if not isinstance(reason, str):
+                raise TypeError(reason)
+        except (ValueError, KeyError, TypeError, AttributeError):
+            return {
+                "ok": False,
+                "error": f"expected {{\"command\": one of {', '.join(CONTROL_COMMANDS)}}}",
+            }
+        return self.handler(command, reason[:MAX_REASON_CHARS])
+
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         try:
             async with asyncio.timeout(5.0):
-                line = await reader.readline()
-            try:
-                request = json.loads(line)
-                command = request["command"]
-                if command not in CONTROL_COMMANDS:
-                    raise ValueError(command)
-            except (ValueError, KeyError, TypeError):
-                reply: dict[str, Any] = {
-                    "ok": False,
-                    "error": f"expected {{\"command\": one of {', '.join(CONTROL_COMMANDS)}}}",
-                }
-            else:
-                reply = self.handler(command, request.get("reason") or "local")
+                try:
+                    line = await reader.readline()
+                except ValueError:  # longer than the stream's limit (64 KiB) without a newline
+                    reply: dict[str, Any] = {"ok": False, "error": "request too long: one JSON "
+                                             "line of at most 64 KiB"}
+                else:
+                    reply = self._reply(line)
             writer.write(json.dumps(reply).encode() + b"\n")
             await writer.drain()
         except (TimeoutError, ConnectionError):

@@ -128,9 +128,14 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
     if tp is float:
         if not is_number(value):
             raise ConfigError(f"{key} must be a number, got {value!r}")
-        if not math.isfinite(value):
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond any float
+            raise ConfigError(f"{key} must be a finite number, got an integer of "
+                              f"{len(str(abs(value)))} digits") from None
+        if not math.isfinite(number):
             raise ConfigError(f"{key} must be finite, got {value!r}")
-        return float(value)
+        return number
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{key} must be a string, got {value!r}")

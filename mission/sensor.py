@@ -30,6 +30,8 @@ __all__ = ["Footprint", "SensorModel", "simulate_labels"]
 
 # Probabilities are kept this far from 0 and 1 so that log-odds stay finite.
 _P_EPS = 1e-3
+# No camera classifies weeds from higher up; beyond it the polynomial fit is ill-conditioned.
+_MAX_FIT_ALTITUDE_M = 500.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,10 +69,11 @@ class SensorModel:
                 f"{len(self.p_weed_given_weed)}, {len(self.p_weed_given_nonweed)}"
             )
         hs = np.asarray(self.fit_altitudes_m, dtype=float)
-        if not np.all(np.isfinite(hs)) or np.any(hs <= 0) or len(np.unique(hs)) != n:
+        if (not np.all(np.isfinite(hs)) or np.any(hs <= 0) or np.any(hs > _MAX_FIT_ALTITUDE_M)
+                or len(np.unique(hs)) != n):
             raise ConfigError(
-                f"sensor.fit_altitudes_m must be distinct positive altitudes, got "
-                f"{list(self.fit_altitudes_m)}"
+                f"sensor.fit_altitudes_m must be distinct altitudes in (0, "
+                f"{_MAX_FIT_ALTITUDE_M:g}] m, got {list(self.fit_altitudes_m)}"
             )
         for key, values, lo, hi in (
             ("p_weed_given_weed", self.p_weed_given_weed, 0.5, 1.0),
