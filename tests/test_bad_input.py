@@ -153,12 +153,12 @@ def _command_lines(config: Path, rng: random.Random) -> list[list[str]]:
     return lines
 
 
-class ReachedWork(Exception):
+class ReachedWorkError(Exception):
     """The command got past its checks to real work: the input was accepted."""
 
 
 def _no_work(*_args: object, **_kwargs: object) -> None:
-    raise ReachedWork
+    raise ReachedWorkError
 
 
 def _run(argv: list[str]) -> tuple[int, str]:
@@ -193,7 +193,7 @@ def test_bad_command_lines_end_with_one_line_and_a_non_zero_exit(tmp_path: Path)
         for argv in lines:
             try:
                 code, err = _run(argv)
-            except ReachedWork:
+            except ReachedWorkError:
                 accepted.append(argv)
                 continue
             assert code != 0, f"{argv}: exit 0"
