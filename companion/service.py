@@ -37,7 +37,12 @@ from companion.classifier import load_classifier
 from companion.config import FlightConfig, RestartAction
 from companion.errors import CompanionError, VehicleError
 from companion.flight import Flight
-from companion.mqtt import MqttCommandListener, MqttSession, MqttTelemetry
+from companion.mqtt import (
+    MqttCommandListener,
+    MqttSession,
+    MqttTelemetry,
+    command_link_problem,
+)
 from companion.records import MissionRecords, atomic_write, load_checkpoint
 
 if TYPE_CHECKING:
@@ -144,6 +149,10 @@ def mark_interrupted(found: Interrupted, note: str) -> None:
     summary.update({"status": "interrupted", "complete": False, "reason": note})
     atomic_write(path, json.dumps(summary, indent=1).encode("utf-8"))
 
+
+#: Where the service keeps the MQTT command ids it accepted (in the records directory), so that
+#: a command replayed after a restart is refused.
+COMMAND_ID_STORE = ".command-ids.json"
 
 #: A control request's reason is recorded; longer ones are cut to this.
 MAX_REASON_CHARS = 256
@@ -297,8 +306,15 @@ class Service:
             # session before it is entered, and leave it before it disconnects.
             session = MqttSession(cfg.telemetry)
             telemetry = MqttTelemetry(cfg.telemetry, session=session)
-            listener = (MqttCommandListener(cfg.telemetry, session=session)
-                        if cfg.service.mqtt_commands else None)
+            listener = None
+            if cfg.service.mqtt_commands:
+                problem = command_link_problem(cfg.telemetry)
+                if problem is None:
+                    listener = MqttCommandListener(
+                        cfg.telemetry, session=session,
+                        id_store=Path(cfg.records.directory) / COMMAND_ID_STORE)
+                else:
+                    log.error("service: %s (docs/telemetry.md)", problem)
             await stack.enter_async_context(session)
             await stack.enter_async_context(telemetry)
             if listener is not None:

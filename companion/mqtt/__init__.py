@@ -17,6 +17,7 @@ from companion.mqtt.commands import (
 )
 from companion.mqtt.config import (
     TelemetryConfig,
+    command_link_problem,
     mqtt_password,
     telemetry_config_from_dict,
     tls_context,
@@ -85,6 +86,7 @@ __all__ = [
     "TelemetryConfig",
     "TopicSpec",
     "ack_payload",
+    "command_link_problem",
     "detections_payload",
     "encode_json",
     "event_payload",

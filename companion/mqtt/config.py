@@ -6,6 +6,7 @@ and the commands it receives go over the one connection it describes (``companio
 
 from __future__ import annotations
 
+import ipaddress
 import ssl
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +18,13 @@ from mission.validate import is_int, is_positive
 if TYPE_CHECKING:
     from collections.abc import Mapping
 
-__all__ = ["TelemetryConfig", "mqtt_password", "telemetry_config_from_dict", "tls_context"]
+__all__ = [
+    "TelemetryConfig",
+    "command_link_problem",
+    "mqtt_password",
+    "telemetry_config_from_dict",
+    "tls_context",
+]
 
 #: The longest wait between two connection attempts that a configuration may ask for.
 MAX_RECONNECT_S: Final = 3600.0
@@ -49,6 +56,11 @@ class TelemetryConfig:
     or a command listener is entered. ``queue_size`` bounds the messages held while the broker is
     slow or away; the oldest are dropped beyond it.
 
+    Security: a password travels only over TLS (``tls_ca_file``), and operator commands are
+    taken only over TLS with a ``username`` (:func:`command_link_problem`). ``insecure = true``
+    lifts both for a broker on this machine (a loopback ``host``) and nowhere else: for
+    development and tests, never on a vehicle.
+
     While the broker cannot be reached the connection is tried again and again, for as long as
     the vehicle runs: the first wait is ``reconnect_interval_s``, each failure in a row doubles
     it up to ``reconnect_max_interval_s``, and each wait is shortened by a random fraction of up
@@ -69,6 +81,7 @@ class TelemetryConfig:
     reconnect_max_interval_s: float = 30.0
     map_image_period_s: float | None = 5.0
     password_file: str | None = None
+    insecure: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.host, str) or not self.host.strip():
@@ -102,6 +115,21 @@ class TelemetryConfig:
                 )
             if self.username is None:
                 raise FlightConfigError("telemetry.password_file needs telemetry.username")
+        if not isinstance(self.insecure, bool):
+            raise FlightConfigError(f"telemetry.insecure must be true or false, got "
+                                    f"{self.insecure!r}")
+        if self.insecure and not self.loopback:
+            raise FlightConfigError(
+                f"telemetry.insecure = true is for a broker on this machine only; "
+                f"telemetry.host = {self.host!r} is not a loopback address"
+            )
+        if (self.password is not None or self.password_file is not None) and (
+            self.tls_ca_file is None and not self.insecure
+        ):
+            raise FlightConfigError(
+                "telemetry.password without telemetry.tls_ca_file: the password would cross the "
+                "link in clear; turn TLS on (docs/telemetry.md) or drop the password"
+            )
         if not is_int(self.keepalive_s) or not 1 <= self.keepalive_s <= 65535:
             raise FlightConfigError(
                 "telemetry.keepalive_s must be an integer number of seconds in [1, 65535], got "
@@ -133,6 +161,11 @@ class TelemetryConfig:
                 "telemetry.map_image_period_s must be a positive number of seconds or absent "
                 f"(no map images), got {self.map_image_period_s!r}"
             )
+
+    @property
+    def loopback(self) -> bool:
+        """Whether ``host`` is this machine (127.0.0.0/8, ::1 or localhost)."""
+        return _is_loopback(self.host)
 
     @property
     def base_topic(self) -> str:
@@ -201,3 +234,29 @@ def telemetry_config_from_dict(section: Mapping[str, Any]) -> TelemetryConfig:
         )
     return TelemetryConfig(**dict(section))
 
+
+def _is_loopback(host: str) -> bool:
+    if host.strip().lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip()).is_loopback
+    except ValueError:
+        return False
+
+
+def command_link_problem(config: TelemetryConfig) -> str | None:
+    """Why operator commands must not be taken over this broker link (``None``: they may).
+
+    A command flies the vehicle, so it is taken only from a broker reached over TLS with a user
+    name (the broker's ACL then decides who may send one: deploy/mosquitto); a development broker
+    on this machine is allowed with ``telemetry.insecure = true``.
+    """
+    if config.insecure and config.loopback:
+        return None
+    missing = [what for what, value in (("TLS (telemetry.tls_ca_file)", config.tls_ca_file),
+                                        ("a user name (telemetry.username)", config.username))
+               if value is None]
+    if not missing:
+        return None
+    return ("MQTT commands are off: the broker link has no " + " and no ".join(missing)
+            + ", so anyone who reaches the broker could command the vehicle")

@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import secrets
+import time
 from collections import OrderedDict
 from typing import TYPE_CHECKING, Any, Final, Self
 
@@ -36,7 +38,8 @@ from companion.mqtt.commands import (
 from companion.mqtt.session import MqttSession
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
+    from collections.abc import Callable, Sequence
+    from pathlib import Path
     from types import TracebackType
 
     from companion.mqtt.config import TelemetryConfig
@@ -69,7 +72,9 @@ class MqttCommandListener:
     - ``check`` (:data:`CommandCheck`) may refuse a valid command with a reason;
     - when the queue is full the command is refused and an error logged: never dropped silently;
     - an id already accepted (QoS 1 may deliver twice) is acknowledged again with
-      ``duplicate: true`` and not queued again. The last ``remember_ids`` accepted ids are kept.
+      ``duplicate: true`` and not queued again. The last ``remember_ids`` accepted ids are kept;
+    - with ``id_store`` (a JSON file), accepted ids and when they came are kept across restarts
+      for ``id_ttl_s``: an id accepted by an earlier run is a replay, and refused.
 
     Nothing raises into the caller: take commands with ``await listener.get()``,
     ``listener.commands.get()`` or ``async for command in listener``. ``stats()`` counts what
@@ -91,6 +96,9 @@ class MqttCommandListener:
         remember_ids: int = 1024,
         close_timeout_s: float = 2.0,
         session: MqttSession | None = None,
+        id_store: Path | None = None,
+        id_ttl_s: float = 86400.0,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
         if session is not None and (client_id is not None or session.config != config):
             raise ValueError("a shared session has its own client id and configuration")
@@ -117,6 +125,10 @@ class MqttCommandListener:
         self.client_id = self.session.client_id
         self.commands: asyncio.Queue[Command] = asyncio.Queue(maxsize=queue_size)
         self._accepted_ids: OrderedDict[str, CommandName] = OrderedDict()
+        self.id_store = id_store
+        self.id_ttl_s = id_ttl_s
+        self._wall_clock = wall_clock
+        self._earlier_ids = self._load_ids()
         self._counts = dict.fromkeys(
             ("received", "accepted", "rejected", "malformed", "duplicates", "acks",
              "ack_failures"),
@@ -245,6 +257,11 @@ class MqttCommandListener:
         """Queue ``command`` or say why not; the acknowledgement to send."""
         if retained:
             return self._refuse(command, _RETAINED)
+        earlier = self._earlier_ids.get(command.id)
+        if earlier is not None and command.id not in self._accepted_ids:
+            when = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(earlier))
+            return self._refuse(command, f"replayed command: id {command.id!r} was accepted "
+                                         f"at {when}; every command needs a new id")
         if command.id in self._accepted_ids:
             self._counts["duplicates"] += 1
             self._accepted_ids.move_to_end(command.id)
@@ -275,10 +292,44 @@ class MqttCommandListener:
         self._accepted_ids[command.id] = command.command
         while len(self._accepted_ids) > self.remember_ids:
             self._accepted_ids.popitem(last=False)
+        self._earlier_ids[command.id] = self._wall_clock()
+        self._save_ids()
         self._counts["accepted"] += 1
         _log.info("commands: accepted %s %r%s", command.command, command.id,
                   "" if command.reason is None else f" ({command.reason})")
         return ack_payload(command.id, accepted=True, command=command.command)
+
+    def _load_ids(self) -> dict[str, float]:
+        """The ids accepted within ``id_ttl_s``, from ``id_store`` (empty without one)."""
+        if self.id_store is None:
+            return {}
+        try:
+            data = json.loads(self.id_store.read_text(encoding="utf-8"))
+            ids = {str(k): float(v) for k, v in dict(data["ids"]).items()}
+        except FileNotFoundError:
+            return {}
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            # A damaged store must not open the door to replays: refuse to guess, say so.
+            _log.error("commands: the accepted-id store %s cannot be read (%s); it is started "
+                       "again, so ids from before may be taken once more", self.id_store, exc)
+            return {}
+        now = self._wall_clock()
+        return {k: t for k, t in ids.items() if now - t < self.id_ttl_s}
+
+    def _save_ids(self) -> None:
+        if self.id_store is None:
+            return
+        from companion.records.atomic import atomic_write  # records import mqtt: at call time
+
+        now = self._wall_clock()
+        keep = {k: t for k, t in self._earlier_ids.items() if now - t < self.id_ttl_s}
+        self._earlier_ids = keep
+        try:
+            self.id_store.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(self.id_store, json.dumps({"ids": keep}).encode("utf-8"))
+        except OSError as exc:
+            _log.error("commands: the accepted-id store %s cannot be written (%s): a replay "
+                       "after a restart would not be recognised", self.id_store, exc)
 
     def _refuse(self, command: Command, error: str) -> dict[str, Any]:
         self._counts["rejected"] += 1

@@ -38,6 +38,7 @@ from companion.mqtt import (
     MqttSession,
     MqttTelemetry,
     TelemetryConfig,
+    command_link_problem,
     mqtt_password,
     parse_command,
     telemetry_config_from_dict,
@@ -204,7 +205,7 @@ async def test_one_authenticated_session_carries_the_telemetry_and_the_commands(
     telemetry = MqttTelemetry(config, session=session)
     listener = MqttCommandListener(config, session=session)
     async with (
-        subscriber(broker, "operator", "weedscout/uav1/state", ACK_TOPIC) as operator,
+        subscriber(broker, "viewer", "weedscout/uav1/state", ACK_TOPIC) as operator,
         session, telemetry, listener,
     ):
         await subscribed(listener, broker)
@@ -219,7 +220,27 @@ async def test_one_authenticated_session_carries_the_telemetry_and_the_commands(
     assert stats == {"connections": 1, "reconnects": 0, "connect_failures": 0, "connected": 1}
     connected = re.findall(r"New client connected from \S+ as (\S+) \(p\d+, c1, k\d+, u'uav1'\)",
                            broker.log_path.read_text(encoding="utf-8", errors="replace"))
-    assert connected == [session.client_id]
+    # one connection, and the broker names it by its user (use_username_as_clientid)
+    assert connected == ["uav1"]
+
+
+async def test_nobody_can_take_the_vehicles_client_id(secure_mosquitto: SecureBroker) -> None:
+    """A viewer that connects with the vehicle's client id gets its own user name as its id
+    (use_username_as_clientid): the vehicle's session stays up and takes commands."""
+    broker = secure_mosquitto
+    config = broker.telemetry_config("uav1", map_image_period_s=None)
+    session = MqttSession(config)
+    listener = MqttCommandListener(config, session=session)
+    async with session, listener:
+        await subscribed(listener, broker)
+        for taker in (session.client_id, "uav1"):
+            async with broker.client("viewer", identifier=taker) as intruder:
+                await intruder.subscribe("weedscout/#", qos=1)
+                await asyncio.sleep(0.5)  # what a take-over would need: the broker acts at once
+        await publish_as(broker, "operator", COMMAND_TOPIC, Command("abort", "after").to_json())
+        assert await next_command(listener) == Command("abort", "after")
+        stats = session.stats()
+    assert stats["reconnects"] == 0 and stats["connections"] == 1, stats
 
 
 @pytest.mark.parametrize(
@@ -292,21 +313,21 @@ async def test_only_the_operator_gets_a_command_to_the_vehicle(
 ) -> None:
     broker = secure_mosquitto
     start = Command("start", "operator-1", "positive control")
-    async with (
-        subscriber(broker, "operator", ACK_TOPIC) as acks,
-        MqttCommandListener(broker.telemetry_config("uav1")) as listener,
-    ):
+    async with MqttCommandListener(broker.telemetry_config("uav1")) as listener:
         await subscribed(listener, broker)
-        # authenticated, over TLS, but without write access to the command topic
+        # authenticated, over TLS, but without write access to the command topic (first: each
+        # user holds one connection, and the viewer then watches the acknowledgements)
         await publish_as(broker, "viewer", COMMAND_TOPIC, Command("start", "viewer-1").to_json())
-        await publish_as(broker, "uav1", COMMAND_TOPIC, Command("start", "vehicle-1").to_json())
-        # the operator cannot forge the vehicle's acknowledgement either
-        forged = {"id": "operator-1", "accepted": False, "error": "forged"}
-        await publish_as(broker, "operator", ACK_TOPIC, json.dumps(forged).encode())
-        # the positive control: the operator's command arrives, and is the first and only one
-        await publish_as(broker, "operator", COMMAND_TOPIC, start.to_json())
-        assert await next_command(listener) == start
-        await acks.wait_for(lambda: bool(acks.on(ACK_TOPIC)), "acknowledgement")
+        # (the vehicle's own user may not write its command topic either: the ACL test above;
+        # connecting as it here would be the vehicle's own session, which the broker replaces)
+        async with subscriber(broker, "viewer", ACK_TOPIC) as acks:
+            # the operator cannot forge the vehicle's acknowledgement either
+            forged = {"id": "operator-1", "accepted": False, "error": "forged"}
+            await publish_as(broker, "operator", ACK_TOPIC, json.dumps(forged).encode())
+            # the positive control: the operator's command arrives, and is the first and only
+            await publish_as(broker, "operator", COMMAND_TOPIC, start.to_json())
+            assert await next_command(listener) == start
+            await acks.wait_for(lambda: bool(acks.on(ACK_TOPIC)), "acknowledgement")
         stats = listener.stats()
     assert stats["received"] == 1, stats
     assert stats["accepted"] == 1
@@ -332,7 +353,7 @@ async def test_malformed_commands_are_acknowledged_with_the_error_and_not_queued
     ]
     good = Command("abort", "c3", "wind")
     async with (
-        subscriber(broker, "operator", ACK_TOPIC) as acks,
+        subscriber(broker, "viewer", ACK_TOPIC) as acks,
         MqttCommandListener(broker.telemetry_config("uav1")) as listener,
     ):
         await subscribed(listener, broker)
@@ -360,7 +381,7 @@ async def test_a_retained_command_is_refused_not_replayed(
     await publish_as(broker, "operator", COMMAND_TOPIC, Command("start", "stale").to_json(),
                      retain=True)
     async with (
-        subscriber(broker, "operator", ACK_TOPIC) as acks,
+        subscriber(broker, "viewer", ACK_TOPIC) as acks,
         MqttCommandListener(broker.telemetry_config("uav1")) as listener,
     ):
         await subscribed(listener, broker)
@@ -395,7 +416,7 @@ async def test_a_full_queue_refuses_a_check_refuses_and_a_repeated_id_is_a_dupli
     ]
     caplog.set_level("ERROR", logger="companion.mqtt.commands")
     async with (
-        subscriber(broker, "operator", ACK_TOPIC) as acks,
+        subscriber(broker, "viewer", ACK_TOPIC) as acks,
         MqttCommandListener(broker.telemetry_config("uav1"), queue_size=1,
                             check=check) as listener,
     ):
@@ -461,9 +482,9 @@ def test_password_file_settings_are_checked(settings: dict[str, Any], message: s
 def test_the_password_file_gives_its_first_line(tmp_path: Path) -> None:
     path = tmp_path / "pw"
     path.write_text("s3cret with spaces\nignored\n", encoding="utf-8")
-    config = TelemetryConfig(username="uav1", password_file=str(path))
+    config = TelemetryConfig(username="uav1", password_file=str(path), insecure=True)
     assert mqtt_password(config) == "s3cret with spaces"
-    assert mqtt_password(TelemetryConfig(username="u", password="p")) == "p"
+    assert mqtt_password(TelemetryConfig(username="u", password="p", insecure=True)) == "p"
     assert mqtt_password(TelemetryConfig()) is None
 
 
@@ -474,7 +495,7 @@ async def test_an_unusable_password_file_is_a_config_error_on_entering(
     path = tmp_path / "pw"
     if content is not None:
         path.write_text(content, encoding="utf-8")
-    config = TelemetryConfig(username="uav1", password_file=str(path))
+    config = TelemetryConfig(username="uav1", password_file=str(path), insecure=True)
     for thing in (MqttCommandListener(config), MqttTelemetry(config)):
         with pytest.raises(FlightConfigError, match=r"telemetry\.password_file"):
             async with thing:
@@ -661,3 +682,80 @@ def test_property_an_unknown_command_is_refused(name: str, command_id: str) -> N
 def test_property_deep_nesting_is_refused(depth: int, opener: str) -> None:
     payload = (opener if opener == "[" else '{"a":') * depth
     _assert_rejected(payload.encode()[:MAX_PAYLOAD_BYTES])
+
+
+# --- security by default --------------------------------------------------------------------
+
+
+def test_a_password_without_tls_is_refused_at_load() -> None:
+    for secret in ({"password": "p"}, {"password_file": "/etc/weedscout/mqtt.pass"}):
+        with pytest.raises(FlightConfigError, match="would cross the link in clear"):
+            TelemetryConfig(host="192.0.2.1", username="uav1", **secret)
+    # with TLS, or to a broker on this machine in the named insecure mode, it is allowed
+    TelemetryConfig(host="192.0.2.1", username="uav1", password="p", tls_ca_file="/ca.crt")
+    TelemetryConfig(host="127.0.0.1", username="uav1", password="p", insecure=True)
+
+
+@pytest.mark.parametrize("host", ["192.0.2.1", "gcs.local", "10.0.0.1", "::2"])
+def test_the_insecure_mode_is_for_a_broker_on_this_machine_only(host: str) -> None:
+    with pytest.raises(FlightConfigError, match="not a loopback address"):
+        TelemetryConfig(host=host, insecure=True)
+
+
+@pytest.mark.parametrize(
+    ("settings", "allowed"),
+    [
+        ({}, False),  # the documented plain block: anonymous, plain TCP
+        ({"username": "uav1"}, False),
+        ({"tls_ca_file": "/ca.crt"}, False),
+        ({"tls_ca_file": "/ca.crt", "username": "uav1"}, True),
+        ({"insecure": True}, True),  # loopback development broker, named as such
+        ({"insecure": True, "host": "localhost"}, True),
+        ({"insecure": True, "host": "::1"}, True),
+    ],
+)
+def test_commands_need_tls_and_a_user_name(settings: dict[str, Any], allowed: bool) -> None:
+    problem = command_link_problem(TelemetryConfig(**settings))
+    assert (problem is None) is allowed
+    if not allowed:
+        assert problem is not None and "MQTT commands are off" in problem
+
+
+async def test_a_command_replayed_after_a_restart_is_refused(
+    secure_mosquitto: SecureBroker, tmp_path: Path
+) -> None:
+    broker = secure_mosquitto
+    store = tmp_path / "command-ids.json"
+    first = Command("start", "mission-42", "go")
+    async with MqttCommandListener(broker.telemetry_config("uav1"), id_store=store) as listener:
+        await subscribed(listener, broker)
+        await publish_as(broker, "operator", COMMAND_TOPIC, first.to_json())
+        assert await next_command(listener) == first
+    assert "mission-42" in json.loads(store.read_text(encoding="utf-8"))["ids"]
+    # the service restarts; someone replays the captured command
+    async with (
+        MqttCommandListener(broker.telemetry_config("uav1"), id_store=store) as listener,
+    ):
+        await subscribed(listener, broker)
+        async with subscriber(broker, "viewer", ACK_TOPIC) as acks:
+            await publish_as(broker, "operator", COMMAND_TOPIC, first.to_json())
+            await acks.wait_for(lambda: bool(acks.on(ACK_TOPIC)), "acknowledgement")
+        assert listener.commands.empty()
+    [ack] = acks.json_on(ACK_TOPIC)
+    assert ack["accepted"] is False and "replayed command" in ack["error"]
+
+
+def test_remembered_ids_expire_and_a_damaged_store_is_said(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    store = tmp_path / "ids.json"
+    now = 1_800_000_000.0
+    store.write_text(json.dumps({"ids": {"old": now - 90_000, "new": now - 60}}),
+                     encoding="utf-8")
+    config = TelemetryConfig(insecure=True)
+    listener = MqttCommandListener(config, id_store=store, wall_clock=lambda: now)
+    assert set(listener._earlier_ids) == {"new"}  # a day old is forgotten
+    store.write_text("{not json", encoding="utf-8")
+    caplog.set_level("ERROR", logger="companion.mqtt.listener")
+    MqttCommandListener(config, id_store=store, wall_clock=lambda: now)
+    assert "cannot be read" in caplog.text

@@ -267,7 +267,8 @@ def test_pilot_trigger_mode_starts_and_an_mqtt_command_aborts(mosquitto: Any,
         config = service_config(tmp_path, api_port, trigger_mode="HOLD", mqtt_commands=True)
         # point the telemetry (and so the command channel) at the test's broker
         config.write_text(config.read_text().replace(
-            "[telemetry]\nport = ", f'[telemetry]\nhost = "{host}"\nport = {broker_port}\n#'))
+            "[telemetry]\nport = ",
+            f'[telemetry]\nhost = "{host}"\ninsecure = true\nport = {broker_port}\n#'))
         notify = Notify(tmp_path / "notify.sock")
         proc = serve(config, notify, tmp_path / "serve.log")
         try:
