@@ -83,7 +83,8 @@ def add_parser(subparsers: Any) -> None:
         description="Connect to a PX4 vehicle, take off, survey the configured field while "
         "replanning, and come home. With --camera sim the camera is simulated over a seeded "
         "field of AprilTag weeds, posed from the vehicle's telemetry (for SITL and mock "
-        "vehicles).",
+        "vehicles). Exit status: 0 completed, 1 failed, 2 bad input, 3 refused before arming, "
+        "4 ended early (a safety reaction, an abort or the pilot).",
     )
     p.add_argument("--connect", required=True, metavar="URL",
                    help="MAVSDK connection URL, e.g. udpin://0.0.0.0:14540 or "
@@ -95,6 +96,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--weeds", type=TAG_WEEDS, default=60,
                    help="simulated weeds (with --camera sim)")
     p.add_argument("--out", type=Path, help="records directory (overrides [records])")
+    p.add_argument("--check", action="store_true",
+                   help="connect and run every pre-flight check, then stop; never arms")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_run_fly)
 
@@ -164,16 +167,44 @@ def _fly_and_report(command: str, config: FlightConfig, url: str, sim_field: Sim
     progress = _Progress(config.mission.budget_s, quiet)
     renderer = None if sim_field is None else sim_renderer(config, sim_field)
     truth = None if sim_field is None else sim_field.truth_grid()
+    from companion.app import ExitCode, exit_code_of
+    from companion.preflight import PreflightRefusedError
+
     try:
         summary, path = asyncio.run(fly(config, url, renderer=renderer, truth=truth,
                                         progress=progress, telemetry_on=telemetry_on))
+    except PreflightRefusedError as exc:
+        progress.done()
+        print(f"weedscout {command}: {exc}", file=sys.stderr)
+        return ExitCode.REFUSED
     except CompanionError as exc:
         progress.done()
         print(f"weedscout {command}: error: {exc}", file=sys.stderr)
-        return 1
+        return ExitCode.FAILED
     progress.done()
     _print_summary(summary, path)
-    return 0
+    code = exit_code_of(summary)
+    if code is not ExitCode.COMPLETED:
+        print(f"weedscout {command}: the survey did not run to its end: {summary.outcome} "
+              f"(exit {int(code)})", file=sys.stderr)
+    return code
+
+
+def _run_check(config: FlightConfig, url: str) -> int:
+    """``weedscout fly --check``: every pre-flight check, printed; never arms."""
+    from companion.app import ExitCode, check
+
+    try:
+        findings = asyncio.run(check(config, url))
+    except CompanionError as exc:
+        print(f"weedscout fly --check: error: {exc}", file=sys.stderr)
+        return ExitCode.FAILED
+    for f in findings:
+        print(f"  {f.severity:<6}  {f.check}: {f.message}")
+    refused = [f for f in findings if f.severity == "refuse"]
+    print(f"pre-flight: {'refused' if refused else 'ok'} ({len(refused)} refusal(s), "
+          f"{len(findings) - len(refused)} warning(s)); the vehicle was not armed")
+    return ExitCode.REFUSED if refused else ExitCode.COMPLETED
 
 
 def _print_summary(summary: FlightSummary, path: Path) -> None:
@@ -218,6 +249,8 @@ def _run_fly(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"weedscout fly: error: {exc}", file=sys.stderr)
         return 2
+    if args.check:
+        return _run_check(config, args.connect)
     sim_field = None
     if args.camera == "sim":
         sim_field = seeded_field(config.planning.field, args.seed or 0, args.weeds)

@@ -7,6 +7,7 @@ call :func:`fly` and :func:`field_on_ground`.
 
 from __future__ import annotations
 
+from enum import IntEnum
 from typing import TYPE_CHECKING, Any
 
 from companion.autopilot import MavsdkAutopilot
@@ -14,6 +15,7 @@ from companion.camera import open_camera
 from companion.classifier import load_classifier
 from companion.flight import Flight, FlightSummary
 from companion.mqtt import MqttTelemetry, NullTelemetry
+from companion.preflight import PX4_LIMIT_PARAMS, check_vehicle, raise_on_refusals
 from companion.records import MissionRecords
 
 if TYPE_CHECKING:
@@ -25,9 +27,34 @@ if TYPE_CHECKING:
 
     from companion.config import FlightConfig
     from companion.interfaces import FrameRenderer
+    from companion.preflight import Finding
     from mission.frames import FieldFrame
 
-__all__ = ["field_on_ground", "fly"]
+__all__ = ["COMPLETED_OUTCOMES", "ExitCode", "check", "exit_code_of", "field_on_ground", "fly",
+           "preflight"]
+
+
+class ExitCode(IntEnum):
+    """How a ``weedscout fly`` / ``sitl`` run ended, as its exit status (docs/operator-guide.md)."""
+
+    COMPLETED = 0      # the survey ran to its end (budget spent, or nothing left to learn)
+    FAILED = 1         # an error: the vehicle, the camera, the records, a task that raised
+    BAD_INPUT = 2      # the configuration or the command line was refused; nothing was flown
+    REFUSED = 3        # a pre-flight check refused the flight; the vehicle was not armed
+    ENDED_EARLY = 4    # the survey was ended by a safety reaction, an abort or the pilot
+
+
+#: The outcomes of a survey that ran to its end.
+COMPLETED_OUTCOMES = frozenset({"budget spent", "nothing left to learn"})
+
+
+def exit_code_of(summary: FlightSummary) -> ExitCode:
+    """The exit status a flight's summary stands for."""
+    if summary.outcome in COMPLETED_OUTCOMES:
+        return ExitCode.COMPLETED
+    if summary.outcome.startswith("error") or summary.outcome == "not started":
+        return ExitCode.FAILED
+    return ExitCode.ENDED_EARLY
 
 
 async def fly(
@@ -54,6 +81,7 @@ async def fly(
     try:
         await autopilot.connect(config.vehicle.connect_timeout_s)
         frame, polygon = await field_on_ground(autopilot, config)
+        raise_on_refusals(await preflight(autopilot, config, frame, polygon))
         records = MissionRecords(config.records.directory, mission_id or "survey",
                                  config=config.raw, frame=frame,
                                  save_frames=config.records.save_frames)
@@ -71,6 +99,36 @@ async def fly(
         if close is not None:
             close()
     return summary, records.path
+
+
+async def check(config: FlightConfig, url: str) -> list[Finding]:
+    """``weedscout fly --check``: connect, run every pre-flight check, disconnect. Never arms."""
+    frame, _, polygon = config.geo_field.resolve()
+    autopilot = MavsdkAutopilot(url, frame, system_timeout_s=config.vehicle.connect_timeout_s)
+    try:
+        await autopilot.connect(config.vehicle.connect_timeout_s)
+        frame, polygon = await field_on_ground(autopilot, config)
+        return await preflight(autopilot, config, frame, polygon)
+    finally:
+        await autopilot.close()
+
+
+async def preflight(
+    autopilot: MavsdkAutopilot,
+    config: FlightConfig,
+    frame: FieldFrame,
+    polygon: tuple[tuple[float, float], ...],
+) -> list[Finding]:
+    """The pre-flight findings for this vehicle (``companion.preflight``): waits until it is
+    ready (position and home known), reads its limits, checks. Never arms."""
+    await autopilot.wait_ready(config.vehicle.ready_timeout_s)
+    home = await autopilot.wait_home(config.vehicle.ready_timeout_s)
+    pose = autopilot.pose()
+    vehicle = None if pose is None else (float(pose.position_m[0]), float(pose.position_m[1]))
+    h = frame.from_geodetic(home)
+    params = await autopilot.read_params(PX4_LIMIT_PARAMS, config.vehicle.connect_timeout_s)
+    corners = list(polygon) or [(0.0, 0.0)]
+    return check_vehicle(config, corners, vehicle, (h.x_m, h.y_m), params)
 
 
 async def field_on_ground(autopilot: MavsdkAutopilot, config: FlightConfig) -> tuple[

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,6 +25,9 @@ from companion.errors import FlightConfigError
 from companion.interfaces import Setpoint, VehiclePose, VehicleStatus
 from mission.field import Field
 from mission.validate import finite_number
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 __all__ = [
     "DEFAULT_FIELD_POLYGON_XY_M",
@@ -320,7 +323,9 @@ class SafetyConfig:
       ``critical_battery_fraction`` -> ``critical_battery_reaction`` (0.12 -> LAND); ``None``
       switches a check off; critical must be below low;
     - ``link_loss_timeout_s`` -> ``link_loss_reaction`` (3 s -> RETURN): no telemetry for that
-      long, or MAVSDK reports the system disconnected; ``None`` switches it off.
+      long, or MAVSDK reports the system disconnected; ``None`` switches it off;
+    - ``max_field_distance_m`` (> 0): before arming, every corner of the field must be this close
+      to the vehicle and to its home (``companion.preflight``).
 
     A mode change by the pilot (or by the autopilot's own failsafe) and a disarmed vehicle are
     always answered by RELEASE: that is not configurable, because any other answer would fight
@@ -339,8 +344,13 @@ class SafetyConfig:
     critical_battery_reaction: Reaction = Reaction.LAND
     link_loss_timeout_s: float | None = 3.0
     link_loss_reaction: Reaction = Reaction.RETURN
+    max_field_distance_m: float = 500.0
 
     def __post_init__(self) -> None:
+        distance = _finite("safety.max_field_distance_m", self.max_field_distance_m, "m")
+        if not 0 < distance <= 100_000:
+            raise FlightConfigError(
+                f"safety.max_field_distance_m must be in (0, 100000] m, got {distance}")
         margin = _finite("safety.fence_margin_m", self.fence_margin_m, "m")
         if margin < 0:
             raise FlightConfigError(f"safety.fence_margin_m must be >= 0 m, got {margin}")

@@ -71,6 +71,7 @@ from mavsdk.asyncio.plugins.offboard import (
     PositionNedYaw,
     VelocityNedYaw,
 )
+from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from companion.autopilot.cache import TelemetryCache
@@ -78,7 +79,7 @@ from companion.autopilot.streams import TelemetryStreams
 from companion.errors import VehicleError, VehicleTimeout
 
 if TYPE_CHECKING:
-    from collections.abc import Awaitable, Callable
+    from collections.abc import Awaitable, Callable, Sequence
 
     from companion.interfaces import Setpoint, VehiclePose, VehicleStatus
     from mission.frames import FieldFrame, Geodetic
@@ -351,6 +352,24 @@ class MavsdkAutopilot:
             lambda: ", ".join(lacking()),
             since_s=time.monotonic(),
         )
+
+    async def read_params(self, names: Sequence[str], timeout_s: float) -> dict[str, float]:
+        """The autopilot's float parameters ``names`` (PX4's ``MPC_XY_VEL_MAX``, ...); a name
+        that cannot be read within ``timeout_s`` (each) is left out."""
+        system = self._require(self._system)
+        plugin = ParamAsync(system)
+        values: dict[str, float] = {}
+        try:
+            for name in names:
+                try:
+                    async with asyncio.timeout(timeout_s):
+                        values[name] = float(await plugin.get_param_float(name))
+                except (ParamError, TimeoutError, ValueError) as exc:
+                    log.warning("parameter %s could not be read: %s", name, exc)
+        finally:
+            with contextlib.suppress(Exception):
+                plugin.destroy()
+        return values
 
     async def wait_home(self, timeout_s: float) -> Geodetic:
         """Wait for the first home position (which latches the local frame's reference) and

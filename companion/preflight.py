@@ -1,0 +1,137 @@
+"""Pre-flight checks: what must hold before the vehicle is armed, each refusal naming a setting.
+
+Run by :func:`companion.app.fly` and the service after connecting and before arming, and alone by
+``weedscout fly --check`` (which never arms). The configuration is already consistent in itself
+(``companion.config.check_consistency``); these checks need the vehicle:
+
+- the field is where the vehicle is: every corner of the fence within
+  ``safety.max_field_distance_m`` of the vehicle and of its home (a field typed near Bonn and a
+  vehicle in Munich is refused, not flown to);
+- the survey fits the vehicle's own limits, read from PX4's parameters: the planner's speed within
+  ``MPC_XY_VEL_MAX``, its acceleration within ``MPC_ACC_HOR_MAX``; a 3D speed above the climb
+  and descent limits ``MPC_Z_VEL_MAX_UP`` / ``MPC_Z_VEL_MAX_DN`` is reported (PX4 then follows
+  the vertical part of a plan more slowly).
+
+A finding is a refusal or a warning; only refusals stop the flight.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+from companion.errors import CompanionError
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping, Sequence
+
+    from companion.config import FlightConfig
+
+__all__ = [
+    "PX4_LIMIT_PARAMS",
+    "Finding",
+    "PreflightRefusedError",
+    "check_vehicle",
+    "raise_on_refusals",
+]
+
+_log = logging.getLogger(__name__)
+
+#: The PX4 parameters the checks read.
+PX4_LIMIT_PARAMS = ("MPC_XY_VEL_MAX", "MPC_ACC_HOR_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN")
+
+
+class PreflightRefusedError(CompanionError):
+    """A pre-flight check refused the flight: the vehicle was not armed."""
+
+    def __init__(self, findings: Sequence[Finding]) -> None:
+        self.findings = tuple(findings)
+        refusals = [f for f in findings if f.severity == "refuse"]
+        super().__init__("refused before arming: " + "; ".join(f.message for f in refusals))
+
+
+@dataclass(frozen=True, slots=True)
+class Finding:
+    """One check's result: ``refuse`` stops the flight, ``warn`` is reported."""
+
+    check: str
+    severity: Literal["refuse", "warn"]
+    message: str
+
+
+def _distance_findings(
+    corners_xy_m: Sequence[tuple[float, float]],
+    place_xy_m: tuple[float, float] | None,
+    what: str,
+    limit_m: float,
+) -> list[Finding]:
+    if place_xy_m is None:
+        return [Finding(f"distance_to_{what}", "refuse",
+                        f"the {what}'s position is not known: cannot check the field is near it")]
+    x, y = place_xy_m
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return [Finding(f"distance_to_{what}", "refuse",
+                        f"the {what}'s position is not finite ({x}, {y})")]
+    far = max(math.hypot(cx - x, cy - y) for cx, cy in corners_xy_m)
+    if far > limit_m:
+        return [Finding(
+            f"distance_to_{what}", "refuse",
+            f"the field's farthest corner is {far:,.0f} m from the {what}, beyond "
+            f"safety.max_field_distance_m = {limit_m:g} m: is the field's position "
+            "(field.origin_lat_deg / origin_lon_deg or field.polygon) right?",
+        )]
+    return []
+
+
+def check_vehicle(
+    config: FlightConfig,
+    corners_xy_m: Sequence[tuple[float, float]],
+    vehicle_xy_m: tuple[float, float] | None,
+    home_xy_m: tuple[float, float] | None,
+    params: Mapping[str, float],
+) -> list[Finding]:
+    """Every finding for this configuration on this vehicle (positions in the field frame)."""
+    limit = config.safety.max_field_distance_m
+    findings = _distance_findings(corners_xy_m, vehicle_xy_m, "vehicle", limit)
+    findings += _distance_findings(corners_xy_m, home_xy_m, "home position", limit)
+    limits = config.planning.flight
+
+    def read(name: str) -> float | None:
+        value = params.get(name)
+        if value is None or not math.isfinite(value):
+            findings.append(Finding(name, "refuse", f"the vehicle's {name} could not be read"))
+            return None
+        return float(value)
+
+    xy_vel = read("MPC_XY_VEL_MAX")
+    if xy_vel is not None and limits.speed_m_s > xy_vel:
+        findings.append(Finding(
+            "MPC_XY_VEL_MAX", "refuse",
+            f"flight.speed_m_s = {limits.speed_m_s:g} m/s is above the vehicle's MPC_XY_VEL_MAX "
+            f"= {xy_vel:g} m/s"))
+    acc = read("MPC_ACC_HOR_MAX")
+    if acc is not None and limits.accel_m_s2 > acc:
+        findings.append(Finding(
+            "MPC_ACC_HOR_MAX", "refuse",
+            f"flight.accel_m_s2 = {limits.accel_m_s2:g} m/s^2 is above the vehicle's "
+            f"MPC_ACC_HOR_MAX = {acc:g} m/s^2"))
+    for name, verb in (("MPC_Z_VEL_MAX_UP", "climbs"), ("MPC_Z_VEL_MAX_DN", "descends")):
+        value = read(name)
+        if value is not None and limits.speed_m_s > value:
+            findings.append(Finding(
+                name, "warn",
+                f"the vehicle {verb} at most {value:g} m/s ({name}), slower than "
+                f"flight.speed_m_s = {limits.speed_m_s:g} m/s: steep parts of a plan are "
+                "followed late"))
+    return findings
+
+
+def raise_on_refusals(findings: Sequence[Finding]) -> None:
+    """Log every finding; ``PreflightRefusedError`` if any refuses."""
+    for f in findings:
+        (_log.error if f.severity == "refuse" else _log.warning)("pre-flight %s: %s", f.check,
+                                                                 f.message)
+    if any(f.severity == "refuse" for f in findings):
+        raise PreflightRefusedError(findings)

@@ -1,0 +1,124 @@
+"""Pre-flight checks: a field far from the vehicle, or a plan beyond the vehicle's own limits, is
+refused before arming, with the setting named; ``weedscout fly --check`` runs them all without
+arming. Against the mock PX4 through the real MAVSDK, with its home moved where the test needs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from companion.config import flight_config_from_dict
+from companion.preflight import PX4_LIMIT_PARAMS, check_vehicle
+from mission.frames import NED, Geodetic, ned_to_geodetic
+from sitl.autopilot import AutopilotConfig, LinkConfig, MockAutopilot, free_udp_port
+from tests.companion.conftest import free_tcp_port
+
+pytestmark = pytest.mark.timeout(120)
+
+#: The field of docs/example-flight.toml is near Bonn; the vehicle of the report that found the
+#: problem was 375 km away from it (117.5 km east, 357.1 km south).
+BONN = Geodetic(50.62110, 6.98950, 60.0)
+FAR_AWAY = ned_to_geodetic(NED(-357_075.2, 117_463.8, 0.0), BONN)
+PX4_DEFAULTS = {"MPC_XY_VEL_MAX": 12.0, "MPC_ACC_HOR_MAX": 5.0, "MPC_Z_VEL_MAX_UP": 3.0,
+                "MPC_Z_VEL_MAX_DN": 1.5}
+
+
+def _config_text(corner: Geodetic, extra: str = "") -> str:
+    return (
+        f"[field]\norigin_lat_deg = {corner.lat_deg}\norigin_lon_deg = {corner.lon_deg}\n"
+        "width_m = 20.0\nheight_m = 20.0\n"
+        "[mission]\nbudget_s = 20.0\ntakeoff_altitude_m = 6.0\n"
+        "[lattice]\nmin_altitude_m = 4.0\nmax_altitude_m = 12.0\nlevels = 3\npoints_at_min = 16\n"
+        f"[telemetry]\nport = {free_tcp_port()}\n{extra}"
+    )
+
+
+def _flight_config(extra: dict[str, dict[str, float]] | None = None):
+    data = {"field": {"origin_lat_deg": BONN.lat_deg, "origin_lon_deg": BONN.lon_deg,
+                      "width_m": 50.0, "height_m": 50.0}}
+    for table, values in (extra or {}).items():
+        data.setdefault(table, {}).update(values)
+    return flight_config_from_dict(data)
+
+
+CORNERS = [(0.0, 0.0), (50.0, 0.0), (50.0, 50.0), (0.0, 50.0)]
+
+
+def test_a_field_near_the_vehicle_and_home_within_its_limits_passes() -> None:
+    findings = check_vehicle(_flight_config(), CORNERS, (25.0, 25.0), (-5.0, -5.0), PX4_DEFAULTS)
+    assert [f.severity for f in findings] == ["warn"]  # 3 m/s plans vs a 1.5 m/s descent
+    assert findings[0].check == "MPC_Z_VEL_MAX_DN"
+
+
+@pytest.mark.parametrize(("where", "what"), [((2000.0, 0.0), "vehicle"),
+                                              ((375_000.0, 0.0), "vehicle")])
+def test_a_far_field_is_refused_naming_the_distance(where: tuple[float, float],
+                                                    what: str) -> None:
+    findings = check_vehicle(_flight_config(), CORNERS, where, (0.0, 0.0), PX4_DEFAULTS)
+    [refusal] = [f for f in findings if f.severity == "refuse"]
+    assert refusal.check == f"distance_to_{what}"
+    assert "safety.max_field_distance_m = 500 m" in refusal.message
+
+
+def test_a_plan_beyond_the_vehicles_limits_is_refused() -> None:
+    config = _flight_config({"flight": {"speed_m_s": 15.0, "accel_m_s2": 8.0}})
+    findings = check_vehicle(config, CORNERS, (25.0, 25.0), (0.0, 0.0), PX4_DEFAULTS)
+    refused = {f.check for f in findings if f.severity == "refuse"}
+    assert refused == {"MPC_XY_VEL_MAX", "MPC_ACC_HOR_MAX"}
+    missing = check_vehicle(_flight_config(), CORNERS, (25.0, 25.0), (0.0, 0.0), {})
+    assert {f.check for f in missing if f.severity == "refuse"} == set(PX4_LIMIT_PARAMS)
+    unknown = check_vehicle(_flight_config(), CORNERS, None, (float("nan"), 0.0), PX4_DEFAULTS)
+    assert {f.check for f in unknown if f.severity == "refuse"} == {
+        "distance_to_vehicle", "distance_to_home position"}
+
+
+def _fly(tmp_path: Path, home: Geodetic, field_corner: Geodetic, *args: str
+         ) -> tuple[subprocess.CompletedProcess[str], bool]:
+    """``weedscout fly ARGS`` against a mock PX4 at ``home``; the result and whether the mock
+    was ever armed."""
+    config = tmp_path / "flight.toml"
+    config.write_text(_config_text(field_corner), encoding="utf-8")
+    port = free_udp_port()
+    link = LinkConfig.with_rates("api", f"udpout:127.0.0.1:{port}", HEARTBEAT=10)
+    armed = False
+    with MockAutopilot(AutopilotConfig(home=home, links=(link,))) as mock:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "cli", "fly", "--connect", f"udpin://127.0.0.1:{port}",
+             "--config", str(config), "--out", str(tmp_path / "records"), "--quiet", *args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        while proc.poll() is None:
+            armed = armed or mock.state().armed
+            try:
+                proc.wait(timeout=0.1)
+            except subprocess.TimeoutExpired:
+                continue
+        out, err = proc.communicate()
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err), armed
+
+
+@pytest.mark.slow
+def test_a_field_375_km_away_is_refused_before_arming(tmp_path: Path) -> None:
+    done, armed = _fly(tmp_path, FAR_AWAY, BONN, "--camera", "sim")
+    assert done.returncode == 3, done.stderr[-2000:]
+    assert not armed
+    assert "refused before arming" in done.stderr
+    assert "max_field_distance_m" in done.stderr
+    farthest = float(done.stderr.split("farthest corner is ")[1].split(" m")[0].replace(",", ""))
+    assert 370_000 < farthest < 381_000
+
+
+@pytest.mark.slow
+def test_check_runs_every_check_without_arming(tmp_path: Path) -> None:
+    near = ned_to_geodetic(NED(-10.0, -10.0, 0.0), BONN)
+    done, armed = _fly(tmp_path, BONN, near, "--check")
+    assert done.returncode == 0, done.stdout + done.stderr[-2000:]
+    assert "pre-flight: ok" in done.stdout and not armed
+    far = ned_to_geodetic(NED(2000.0, 0.0, 0.0), BONN)  # a field 2 km north
+    done, armed = _fly(tmp_path, BONN, far, "--check")
+    assert done.returncode == 3 and not armed
+    assert "refuse  distance_to_vehicle" in done.stdout
+    assert "pre-flight: refused" in done.stdout
