@@ -1,17 +1,12 @@
 """Mission records: everything a flight leaves on disk, readable whenever the process dies.
 
-A mission directory ``<records_dir>/<UTC start, YYYYmmddTHHMMSSZ>-<mission id>/`` holds::
-
-    config.json          the configuration the mission flew with (as given, JSON)
-    events.jsonl         the event log: one JSON object per line (seq, time_s, time_utc, type,
-                         fields), each line written with one write and fsync'd
-    map/checkpoint.npz   the map after the latest update (written atomically every time)
-    map/final.npz        the final map (same format), and map/final.png its picture
-    targets.geojson      the weed targets: a FeatureCollection of Points (WGS84 [lon, lat])
-    frames/NNNNNN.png    captured frames (optional), each with NNNNNN.json: pose and detections
-    summary.json         status, counts and results; "running" from the start, replaced at the
-                         end ("completed"), or by a partial one on an abnormal end ("aborted",
-                         "failed"); one still "running" after the process is gone means it died
+A mission directory ``<records_dir>/<UTC start, YYYYmmddTHHMMSSZ>-<mission id>/`` holds its
+``README`` (:data:`companion.records.layout.README`: one line per file, its units and CRS), the
+configuration, the event log, the map checkpoints, and at the end the final map (also as
+GeoTIFFs), the weed targets, the flown track, the progress table and ``report.html``
+(:mod:`companion.records.products`). ``summary.json`` is "running" from the start, replaced at the
+end ("completed"), or by a partial one on an abnormal end ("aborted", "failed"); one still
+"running" after the process is gone means it died.
 
 Crash safety: every file but the event log is replaced atomically (write a temporary file in the
 same directory, fsync it, ``os.replace`` it over the old one, fsync the directory), so a reader
@@ -21,9 +16,7 @@ nothing that was logged. A line torn by a full disk is isolated (the next line s
 line) and :func:`~companion.records.events.read_events` skips it.
 
 The atomic write is :mod:`companion.records.atomic`, the event log :mod:`companion.records.events`,
-the map checkpoints :mod:`companion.records.checkpoint`; the weed targets are computed by
-:mod:`mission.targets`.
-
+the map checkpoints :mod:`companion.records.checkpoint`, the weed targets :mod:`mission.targets`.
 Failures: a write that fails (disk full, permissions) raises :class:`~companion.errors.RecordsError`
 naming the file, counts in ``errors`` (and the summary), and leaves the other records working:
 frames failing never stops checkpoints or the event log. The methods are synchronous (they fsync)
@@ -34,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import json
 import re
 import threading
 import time
@@ -45,36 +37,39 @@ from typing import TYPE_CHECKING, Any, Self
 import numpy as np
 
 from companion.errors import RecordsError
-from companion.interfaces import CameraFrame, Detection, VehiclePose
 from companion.jsonable import encode_json, jsonable, utc_iso
 from companion.mqtt import event_payload, map_png
 from companion.records.atomic import atomic_write
 from companion.records.checkpoint import RECORDS_FORMAT_VERSION, checkpoint_npz
-from companion.records.events import EventLog
+from companion.records.events import EventLog, read_events
 from companion.records.frames import frame_png, frame_sidecar
-from mission.frames import FieldFrame
-from mission.map import WeedMap
-from mission.targets import WeedTarget, targets_geojson, weed_targets
+from companion.records.layout import (
+    README,
+    SUMMARY_MEANING,
+    SUMMARY_UNITS,
+    json_bytes,
+    unique_mission_dir,
+)
+from companion.records.products import FlightRecord, end_products
+from companion.records.track import PROGRESS_COLUMNS, TRACK_COLUMNS, BoundedSeries
+from mission.targets import targets_geojson, weed_targets
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Mapping, Sequence
     from types import TracebackType
 
+    from numpy.typing import ArrayLike
+
     from companion.interfaces import CameraFrame, Detection, VehiclePose
     from mission.frames import FieldFrame
     from mission.map import WeedMap
+    from mission.targets import WeedTarget
 
 __all__ = ["MissionRecords"]
 
 _MISSION_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 _MAX_ERROR_MESSAGES = 20
 _FILE_MODE = 0o644
-
-
-def _json_bytes(payload: Mapping[str, Any]) -> bytes:
-    """Indented JSON (for the files people read), strict like the telemetry's."""
-    text = json.dumps(jsonable(payload), indent=1, allow_nan=False)
-    return (text + "\n").encode("utf-8")
 
 
 # --- the mission directory --------------------------------------------------------------------
@@ -131,7 +126,10 @@ class MissionRecords:
         self._counts = {"events": 0, "checkpoints": 0, "frames": 0}
         self._errors: list[str] = []
         self._error_count = 0
-        self._targets: int | None = None
+        self._targets: list[WeedTarget] | None = None
+        #: the flown track (one point per 0.5 s at most) and the map after each checkpoint
+        self._track = BoundedSeries(len(TRACK_COLUMNS), min_interval_s=0.5)
+        self._progress = BoundedSeries(len(PROGRESS_COLUMNS), min_interval_s=0.0)
         self._status = "running"
         self._reason: str | None = None
         self._ended_utc: str | None = None
@@ -144,7 +142,7 @@ class MissionRecords:
         self._finished = False
 
         stamp = started.astimezone(UTC).strftime("%Y%m%dT%H%M%SZ")
-        self.path = _unique_mission_dir(Path(records_dir), stamp, mission_id)
+        self.path = unique_mission_dir(Path(records_dir), stamp, mission_id)
         self.map_dir = self.path / "map"
         self.frames_dir = self.path / "frames"
         self.events_path = self.path / "events.jsonl"
@@ -158,12 +156,13 @@ class MissionRecords:
             where = exc.filename or self.path
             raise RecordsError(f"cannot create {where}: {exc.strerror}") from exc
         try:
-            config_bytes = _json_bytes(config)
+            config_bytes = json_bytes(config)
         except (TypeError, ValueError) as exc:
             raise RecordsError(
                 f"cannot write {self.path / 'config.json'}: the configuration is not JSON ({exc})"
             ) from exc
         self._write(self.path / "config.json", config_bytes)
+        self._write(self.path / "README", README.encode())
         try:
             self._events = EventLog(self.events_path, mode=_FILE_MODE)
         except OSError as exc:
@@ -225,6 +224,12 @@ class MissionRecords:
                 self._counts["events"] += 1
         return record
 
+    def track_point(self, time_s: float, position_m: ArrayLike) -> bool:
+        """Add a vertex (field frame, z above ground) to the flown track, unless one was kept
+        less than 0.5 s before; cheap and never raises, for the flight's telemetry loop."""
+        x, y, z = np.asarray(position_m, dtype=np.float64).reshape(3)
+        return self._track.add((time_s, x, y, z))
+
     def checkpoint(
         self,
         weed_map: WeedMap,
@@ -246,6 +251,8 @@ class MissionRecords:
             self._counts["checkpoints"] += 1
             self._mission_time_s = mission_time_s
             self._measurements = measurements
+        self._progress.add((mission_time_s, weed_map.entropy(), weed_map.classification_rate(),
+                            measurements))
         return self.checkpoint_path
 
     def save_frame(
@@ -271,7 +278,7 @@ class MissionRecords:
             sidecar = frame_sidecar(number, frame, pose, time_utc=utc_iso(self._wall_clock()),
                                     detections=detections, extra=extra)
             try:
-                sidecar_bytes = _json_bytes(sidecar)
+                sidecar_bytes = json_bytes(sidecar)
             except (TypeError, ValueError) as exc:
                 raise self._failed(png_path.with_suffix(".json"), exc, what="encode") from exc
             self._write(png_path, png)
@@ -290,9 +297,9 @@ class MissionRecords:
             "origin": {"lat_deg": self.frame.origin.lat_deg, "lon_deg": self.frame.origin.lon_deg,
                        "alt_amsl_m": self.frame.origin.alt_amsl_m},
         }
-        self._write(self.path / "targets.geojson", _json_bytes(collection))
+        self._write(self.path / "targets.geojson", json_bytes(collection))
         with self._lock:
-            self._targets = len(targets)
+            self._targets = targets
         return targets
 
     def finish(
@@ -409,6 +416,13 @@ class MissionRecords:
                 self._status = status
                 self._reason = reason
                 self._ended_utc = utc_iso(self._wall_clock())
+            for name, make in end_products(self._flight_record(weed_map)):
+                try:
+                    self._write(self.path / name, make())
+                except RecordsError as exc:
+                    failures.append(exc)
+                except Exception as exc:  # noqa: BLE001 - a product not made must not cost the summary
+                    failures.append(self._failed(self.path / name, exc, what="make"))
             self._finished = True
             try:
                 self._write_summary()
@@ -446,6 +460,18 @@ class MissionRecords:
         steps.append(lambda: self.write_targets(weed_map))
         return steps
 
+    def _flight_record(self, weed_map: WeedMap | None) -> FlightRecord:
+        try:
+            events = read_events(self.events_path)
+        except OSError:
+            events = []
+        with self._lock:
+            return FlightRecord(
+                self.mission_id, self.path.name, self.started_utc, self._ended_utc,
+                self._started_s, self._status, self._reason, self.frame, weed_map,
+                list(self._targets or ()), self._track.array(), self._progress.array(), events,
+                dict(self._results))
+
     def _write_summary(self) -> None:
         with self._lock:
             summary = {
@@ -464,7 +490,7 @@ class MissionRecords:
                 "events": self._counts["events"],
                 "checkpoints": self._counts["checkpoints"],
                 "frames": self._counts["frames"],
-                "targets": self._targets,
+                "targets": None if self._targets is None else len(self._targets),
                 "errors": self._error_count,
                 "error_messages": list(self._errors),
                 "files": sorted(  # the frames are counted above, not listed
@@ -475,25 +501,7 @@ class MissionRecords:
                            "lon_deg": self.frame.origin.lon_deg,
                            "alt_amsl_m": self.frame.origin.alt_amsl_m},
                 "results": dict(self._results),
+                "units": SUMMARY_UNITS,
+                "meaning": SUMMARY_MEANING,
             }
-        self._write(self.summary_path, _json_bytes(summary))
-
-
-def _unique_mission_dir(records_dir: Path, stamp: str, mission_id: str) -> Path:
-    """``records_dir/stamp-mission_id``, or with ``-2``, ``-3``... if that already exists."""
-    try:
-        records_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise RecordsError(f"cannot create {records_dir}: {exc.strerror}") from exc
-    for n in range(1, 1000):
-        name = f"{stamp}-{mission_id}" if n == 1 else f"{stamp}-{mission_id}-{n}"
-        candidate = records_dir / name
-        try:
-            candidate.mkdir()
-        except FileExistsError:
-            continue
-        except OSError as exc:
-            raise RecordsError(f"cannot create {candidate}: {exc.strerror}") from exc
-        return candidate
-    raise RecordsError(f"cannot create a mission directory under {records_dir}: all names taken")
-
+        self._write(self.summary_path, json_bytes(summary))

@@ -324,14 +324,16 @@ def test_a_full_disk_then_space_again_loses_only_what_failed(tmp_path: Path) -> 
             rec.checkpoint(wmap, mission_time_s=2.0, measurements=2)
         with pytest.raises(RecordsError, match=r"summary\.json") as info:
             rec.finish(wmap, mission_time_s=2.0, measurements=2)
-        assert "4 record(s)" in str(info.value)  # final.npz, final.png, targets, summary
+        # final.npz, final.png, targets, the track (2), progress, the GeoTIFFs (2) and their
+        # sidecar, the report and the summary
+        assert "11 record(s)" in str(info.value)
     rec.event("c")  # space again: the log goes on after the torn line
     assert [e["type"] for e in read_events(rec.events_path)] == ["a", "c"]
     lines = rec.events_path.read_bytes().split(b"\n")
     assert sum(1 for line in lines if line.strip()) == 3  # a, the torn half of b, c
     assert load_checkpoint(rec.checkpoint_path)[1].measurements == 1
     assert json.loads(rec.summary_path.read_text())["status"] == "running"
-    assert rec.errors == 6
+    assert rec.errors == 13
 
 
 def test_permission_denied_names_the_path(tmp_path: Path) -> None:
