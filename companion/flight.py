@@ -229,7 +229,7 @@ class Flight:
         (the vehicle is still on the ground then)."""
         cfg = self.config
         ap = self.autopilot
-        self._event("flight_started", vehicle=cfg.vehicle.url)
+        self._event("flight_started", vehicle=getattr(ap, "url", cfg.vehicle.url))
         await ap.wait_ready(cfg.vehicle.ready_timeout_s)
         self._event("vehicle_ready")
         await self.worker.start()
@@ -492,6 +492,8 @@ class Flight:
         while True:
             now = self.clock()
             pose = self.autopilot.pose()
+            if pose is not None:
+                self.records.track_point(now, pose.position_m)
             status = self.autopilot.status()
             elapsed = self._elapsed(now)
             self.telemetry.publish(topics.TOPIC_STATE, topics.state_payload(
