@@ -10,7 +10,14 @@ from typing import TYPE_CHECKING, Any
 
 from cli.options import parse_field, positive
 from companion.config import load_mission_config
-from evaluation.simulate import summary_table, trial_record, variant_label, write_record
+from evaluation.simulate import (
+    report_data,
+    summary_table,
+    trial_record,
+    variant_label,
+    write_record,
+    write_report,
+)
 from mission.errors import ConfigError
 from mission.experiment import PlannerKind, run_trial
 from mission.field import Field
@@ -112,6 +119,8 @@ def run(args: argparse.Namespace) -> int:
     record = trial_record(trial, config, wall)
     record_path = write_record(out, record)
     assert trial.result.final_map is not None
+    title = f"{args.planner} ({variant_label(trial, config)}), seed {args.seed}"
+    report = write_report(out, report_data(trial, config, f"weedscout simulate: {title}", wall))
     figure = plot_mission(
         out / "mission.png",
         trial.result.final_map.probabilities(),
@@ -119,11 +128,11 @@ def run(args: argparse.Namespace) -> int:
         record["samples"][1:] and record["samples"],
         trial.result.path,
         trial.result.truth,
-        title=f"{args.planner} ({variant_label(trial, config)}), seed {args.seed}",
+        title=title,
     )
     print(summary_table(trial, config))
     print(f"  wall time                  {wall:.1f} s")
-    print(f"record: {record_path}\nfigure: {figure}")
+    print(f"record: {record_path}\nfigure: {figure}\nreport: {report}")
     return 0
 
 

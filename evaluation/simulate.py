@@ -1,4 +1,5 @@
-"""One simulated mission over a seeded field: its JSON record and its summary table."""
+"""One simulated mission over a seeded field: its JSON record, its summary table and its report
+(the flight's one-page report, :mod:`companion.records.report`, filled from the simulation)."""
 
 from __future__ import annotations
 
@@ -9,16 +10,40 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from companion.records import atomic_write
+from companion.records import Chart, Curve, MapLayer, ReportData, atomic_write, render_report
 from mission.config import MissionConfig, config_to_dict
 from mission.experiment import PlannerKind, Trial
+from mission.frames import FieldFrame, Geodetic
+from mission.targets import weed_targets
 
 if TYPE_CHECKING:
     from pathlib import Path
 
     from mission.simulation import Sample
 
-__all__ = ["summary_table", "trial_record", "value_at", "variant_label", "write_record"]
+__all__ = [
+    "README",
+    "report_data",
+    "summary_table",
+    "trial_record",
+    "value_at",
+    "variant_label",
+    "write_record",
+    "write_report",
+]
+
+#: The ``README`` of a ``weedscout simulate`` output directory.
+README = """\
+weedscout simulate: one simulated mission. Positions are metres in the field frame (x east, y north
+from the field's south-west corner, altitude above the ground); times are mission time in seconds.
+
+README       this file
+record.json  the mission: samples (time_s, entropy in nats, classification_rate and f2 0-1, x_m,
+             y_m, altitude_m), replans (planning_time_s, evaluations), path, weed_positions_m,
+             false_positives (stops at false_positive_cap: a cap, not a count of all) and config
+mission.png  the map, path and curves as a figure
+report.html  the one-page report (self-contained: open it in any browser)
+"""
 
 
 def trial_record(trial: Trial, config: MissionConfig, wall_time_s: float) -> dict[str, Any]:
@@ -31,6 +56,7 @@ def trial_record(trial: Trial, config: MissionConfig, wall_time_s: float) -> dic
         "stop_reason": r.stop_reason,
         "wall_time_s": wall_time_s,
         "false_positives": r.false_positives,
+        "false_positive_cap": config.simulation.false_positive_cap,
         "entropy_unit": "nats",
         "samples": [dataclasses.asdict(s) for s in r.samples],
         "replans": [dataclasses.asdict(p) for p in r.replans],
@@ -77,7 +103,7 @@ def summary_table(trial: Trial, config: MissionConfig) -> str:
         ("planning time per replan",
          f"median {np.median(plan_t):.2f} s, max {np.max(plan_t):.2f} s" if plan_t else "-"),
         ("objective evaluations", f"{evals}"),
-        ("false positives", f"{r.false_positives}"),
+        ("false positives", _false_positives(r.false_positives, config)),
         ("ended", r.stop_reason),
     ]
     width = max(len(k) for k, _ in rows)
@@ -92,3 +118,80 @@ def variant_label(trial: Trial, config: MissionConfig) -> str:
     return f"{config.planner.objective.value}, {config.planner.optimizer.value} CMA-ES"
 
 
+
+
+def _false_positives(count: int, config: MissionConfig) -> str:
+    cap = config.simulation.false_positive_cap
+    if cap is None:
+        return f"{count} (no cap)"
+    if count >= cap:
+        return f"{count} (the cap: simulation.false_positive_cap; none are simulated after it)"
+    return f"{count} (cap {cap})"
+
+
+def report_data(trial: Trial, config: MissionConfig, title: str, wall_time_s: float) -> (
+    ReportData
+):
+    """The one-page report of a simulated mission: its map, path, targets and true weeds, the
+    entropy, classification rate and F2 curves, and the planner's figures."""
+    r = trial.result
+    assert r.final_map is not None
+    samples = r.samples
+    times = [s.time_s for s in samples]
+    # the simulation has no geography: the targets' WGS84 positions are not used
+    targets = weed_targets(r.final_map, FieldFrame(Geodetic(0.0, 0.0, 0.0)))
+    path = np.array([(x, y, h) for _, x, y, h in r.path]).reshape(-1, 3)
+    layer = MapLayer(
+        probabilities=r.final_map.probabilities(), resolution_m=config.field.resolution_m,
+        weed_threshold=r.final_map.config.weed_threshold,
+        nonweed_threshold=r.final_map.config.nonweed_threshold, track_m=path,
+        targets_m=np.array([[t.x_m, t.y_m] for t in targets]).reshape(-1, 2),
+        truth_m=trial.world.positions_m)
+    charts = (
+        Chart("Map entropy", "entropy (nats)",
+              (Curve("entropy", times, [s.entropy for s in samples], "#2166ac"),)),
+        Chart("Classification rate and F2", "0 to 1", (
+            Curve("classification rate", times, [s.classification_rate for s in samples],
+                  "#1a9850"),
+            Curve("F2", times, [s.f2 for s in samples], "#b2182b")), y_range=(0.0, 1.0)),
+    )
+    plan_t = [p.planning_time_s for p in r.replans]
+    planner = (
+        ("planner", f"{trial.planner.value} ({variant_label(trial, config)})"),
+        ("replans", str(len(r.replans))),
+        ("planning time per replan", f"median {np.median(plan_t):.2f} s, max "
+                                     f"{np.max(plan_t):.2f} s" if plan_t else "-"),
+        ("objective evaluations", str(sum(p.evaluations for p in r.replans))),
+        ("wall time", f"{wall_time_s:.1f} s"),
+    )
+    sensing = (
+        ("measurements", str(len(samples) - 1)),
+        ("false positives", _false_positives(r.false_positives, config)),
+        ("setpoints", "none: a simulation flies its path exactly"),
+    )
+    f = config.field
+    return ReportData(
+        title=title,
+        subtitle=(f"{f.width_m:g} x {f.height_m:g} m field at "
+                  f"{f.resolution_m:g} m, {trial.world.n_weeds} weeds, seed {trial.seed}, "
+                  f"budget {config.simulation.budget_s:g} s"),
+        status="simulated", outcome=r.stop_reason,
+        headline=(
+            ("mission time", f"{times[-1]:.1f} s"),
+            ("entropy", f"{samples[0].entropy:.0f} -> {samples[-1].entropy:.0f} nats"),
+            ("classification rate", f"{samples[-1].classification_rate:.3f}"),
+            ("F2", f"{samples[-1].f2:.3f}"),
+            ("weed targets", str(len(targets))),
+        ),
+        map=layer, charts=charts,
+        tables=(("Planner", planner), ("Measurements", sensing)),
+        notes=("Field frame: metres east (x) and north (y) of the field's south-west corner; "
+               "no geography (a simulation). Dots are the true weeds.",),
+    )
+
+
+def write_report(out: Path, data: ReportData) -> Path:
+    """Write ``out/report.html`` and ``out/README`` atomically; the report's path."""
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "README", README.encode())
+    return atomic_write(out / "report.html", render_report(data).encode())
