@@ -127,11 +127,14 @@ def safety_events(events: Sequence[Mapping[str, Any]], started_s: float) -> list
     return out
 
 
-def _stats(value: Any, scale: float = 1.0, unit: str = " s") -> str:
+def _stats(what: str, value: Any, scale: float = 1.0, unit: str = " s", fmt: str = ".2f") -> (
+    tuple[tuple[str, str], ...]
+):
+    """Rows for the median, 90th percentile and maximum of ``value`` (a summary's stats)."""
     if not isinstance(value, dict) or not value:
-        return "-"
-    return (f"median {value['median'] * scale:.2f}{unit}, p90 {value['p90'] * scale:.2f}{unit}, "
-            f"max {value['max'] * scale:.2f}{unit} ({value['count']})")
+        return ((what, "-"),)
+    return tuple((f"{what}, {key}" + (f" of {value['count']}" if key == "median" else ""),
+                  f"{value[key] * scale:{fmt}}{unit}") for key in ("median", "p90", "max"))
 
 
 def _tables(r: Mapping[str, Any]) -> tuple[tuple[str, tuple[tuple[str, str], ...]], ...]:
@@ -140,7 +143,7 @@ def _tables(r: Mapping[str, Any]) -> tuple[tuple[str, tuple[tuple[str, str], ...
         ("replans", _number(r.get("replans"), "d")),
         ("late plans (dropped)", _number(r.get("late_plans"), "d")),
         ("planner failures", _number(r.get("planner_failures"), "d")),
-        ("planning time per replan", _stats(r.get("planning_time_s"))),
+        *_stats("planning time", r.get("planning_time_s")),
     )
     setpoints = (
         ("configured rate", _number(sp.get("configured_rate_hz"), ".1f", " Hz")),
@@ -156,7 +159,7 @@ def _tables(r: Mapping[str, Any]) -> tuple[tuple[str, tuple[tuple[str, str], ...
         ("camera failures", _number(r.get("camera_failures"), "d")),
         ("classifier failures", _number(r.get("classifier_failures"), "d")),
         ("frames dropped (queue of one)", _number(r.get("frames_dropped"), "d")),
-        ("capture to map", _stats(r.get("measurement_latency_s"), 1000.0, " ms")),
+        *_stats("capture to map", r.get("measurement_latency_s"), 1000.0, " ms", ".0f"),
     )
     return (("Planner", planner), ("Setpoints", setpoints), ("Camera and classifier", sensing))
 

@@ -126,7 +126,7 @@ td, th { padding: 2px 8px; border-bottom: 1px solid #eee; text-align: left;
          vertical-align: top; }
 th { background: #f3f3f3; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; }
-.tables { display: grid; grid-template-columns: repeat(3, max-content); gap: 0 28px; }
+.tables { display: flex; flex-wrap: wrap; gap: 0 28px; }
 .notes { color: #555; font-size: 11px; margin-top: 10px; }
 """
 

@@ -130,7 +130,7 @@ def test_the_report_shows_the_outcome_the_map_and_every_safety_event(tmp_path: P
     assert_shows_a_report(dom, shot, title="weedscout flight report: report",
                           outcome="low battery -&gt; land", safety_events=4)
     for text in ("planner_failed", "error: timed out", "late_s: 0.4", "reaction: land",
-                 "median 1.00 s", "20.00 Hz", "EPSG:32632"):
+                 "planning time, median of 4", "2.00 s", "20.00 Hz", "EPSG:32632"):
         assert text in dom, text
     assert "measurement</td>" not in dom  # not a safety event
 
