@@ -227,7 +227,10 @@ class MissionRecords:
     def track_point(self, time_s: float, position_m: ArrayLike) -> bool:
         """Add a vertex (field frame, z above ground) to the flown track, unless one was kept
         less than 0.5 s before; cheap and never raises, for the flight's telemetry loop."""
-        x, y, z = np.asarray(position_m, dtype=np.float64).reshape(3)
+        try:
+            x, y, z = np.asarray(position_m, dtype=np.float64).reshape(3)
+        except (TypeError, ValueError):
+            return False
         return self._track.add((time_s, x, y, z))
 
     def checkpoint(

@@ -47,6 +47,7 @@ def finished(tmp_path: Path, frame: FieldFrame, wmap: WeedMap, **kwargs: Any) ->
                          wall_clock=lambda: NOW, **kwargs)
     for i in range(40):  # a diagonal climb, 0.25 s apart: every other point is kept
         rec.track_point(100.0 + 0.25 * i, (0.5 * i, 0.3 * i, 2.0 + 0.1 * i))
+    assert not rec.track_point(200.0, (1.0, 2.0))  # not a position: ignored, never raised
     rec.checkpoint(wmap, mission_time_s=5.0, measurements=1)
     rec.finish(wmap, mission_time_s=10.0, measurements=2,
                results={"outcome": "budget spent", "reaction": "return"})
