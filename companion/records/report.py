@@ -178,7 +178,7 @@ def render_report(data: ReportData) -> str:
         f'<span class="status {status}">{status}</span><span>{escape(data.outcome)}</span>'
         f'</div><div class="headline">{headline}</div></section>'
         '<div class="columns">'
-        f'<section id="map" data-targets="{_count(data.map, "targets")}"><h2>Map</h2>'
+        f'<section id="map" data-targets="{_targets(data.map)}"><h2>Map</h2>'
         f"{map_html}</section>"
         f'<section id="progress" data-charts="{len(data.charts)}"><h2>Progress</h2>'
         f'<div class="charts">{charts}</div></section></div>'
@@ -189,7 +189,5 @@ def render_report(data: ReportData) -> str:
     )
 
 
-def _count(layer: MapLayer | None, what: str) -> int:
-    if layer is None:
-        return 0
-    return len(np.asarray(layer.targets_m).reshape(-1, 2)) if what == "targets" else 0
+def _targets(layer: MapLayer | None) -> int:
+    return 0 if layer is None else len(np.asarray(layer.targets_m).reshape(-1, 2))
