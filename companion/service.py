@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from companion.app import field_on_ground
+from companion.app import field_on_ground, preflight
 from companion.autopilot import MavsdkAutopilot
 from companion.camera import open_camera
 from companion.classifier import load_classifier
@@ -43,6 +43,7 @@ from companion.mqtt import (
     MqttTelemetry,
     command_link_problem,
 )
+from companion.preflight import PreflightRefusedError, raise_on_refusals
 from companion.records import MissionRecords, atomic_write, load_checkpoint
 
 if TYPE_CHECKING:
@@ -388,11 +389,19 @@ class Service:
             await autopilot.wait_landed(self.config.vehicle.land_timeout_s)
         return None
 
-    async def _fly(self, autopilot: Autopilot, camera: Camera, classifier: Classifier,
+    async def _fly(self, autopilot: MavsdkAutopilot, camera: Camera, classifier: Classifier,
                    telemetry: TelemetrySink, frame: FieldFrame,
                    polygon: tuple[tuple[float, float], ...],
                    resume: tuple[WeedMap, float] | None) -> None:
         cfg = self.config
+        if resume is None and not autopilot.status().in_air:
+            try:  # before arming; a survey continued in the air was checked when it started
+                raise_on_refusals(await preflight(autopilot, cfg, frame, polygon))
+            except PreflightRefusedError as exc:
+                log.error("survey not started: %s", exc)
+                self._status("refused before arming")
+                self.flights += 1
+                return
         records = MissionRecords(cfg.records.directory, "survey", config=cfg.raw, frame=frame,
                                  save_frames=cfg.records.save_frames)
         self.flight = Flight(
