@@ -95,12 +95,18 @@ def add_parser(subparsers: Any) -> None:
         "--status-interval-s", type=float, default=5.0,
         help="print the vehicle's state this often (0: never)",
     )
-    parser.add_argument("--log-level", default="INFO", help="logging level")
+    parser.add_argument(
+        "--log-level", default="INFO", type=str.upper,
+        choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"), help="logging level",
+    )
     parser.set_defaults(func=run)
 
 
 def config_from_args(args: argparse.Namespace) -> AutopilotConfig:
     """The autopilot configuration the parsed options describe."""
+    interval = args.status_interval_s
+    if not 0.0 <= interval <= 3600.0:  # False for NaN too
+        raise ValueError(f"--status-interval-s must be in [0, 3600] s, got {interval}")
     rate = args.heartbeat_rate_hz
     link_specs = [("api", args.api_link)]
     if not args.no_gcs_link:

@@ -59,6 +59,10 @@ log = logging.getLogger(LOGGER_NAME)
 #: Rheinbach, south-west of Bonn (ground about 180 m above sea level).
 DEFAULT_HOME = Geodetic(lat_deg=50.6213, lon_deg=6.9898, alt_amsl_m=180.0)
 
+#: Home altitudes a multirotor can take off from (the Dead Sea shore to above the highest
+#: airfields); outside them GPS_RAW_INT and GLOBAL_POSITION_INT could not even carry the value.
+MIN_HOME_ALT_M = -500.0
+MAX_HOME_ALT_M = 9000.0
 
 
 def _default_links() -> tuple[LinkConfig, ...]:
@@ -91,6 +95,14 @@ class AutopilotConfig:
             raise AutopilotConfigError(
                 f"autopilot.physics_rate_hz must be in [20, 1000], got {self.physics_rate_hz}"
             )
+        alt = self.home.alt_amsl_m
+        if not MIN_HOME_ALT_M <= alt <= MAX_HOME_ALT_M:
+            raise AutopilotConfigError(
+                f"autopilot.home.alt_amsl_m must be in [{MIN_HOME_ALT_M:g}, {MAX_HOME_ALT_M:g}] m,"
+                f" got {alt:g}"
+            )
+        if not 0 <= self.seed < 2**63:
+            raise AutopilotConfigError(f"autopilot.seed must be in [0, 2**63), got {self.seed}")
         try:
             ParamStore(self.params)
         except ParamError as exc:

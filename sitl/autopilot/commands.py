@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 from mission.frames import Geodetic, geodetic_to_ned
 from sitl.autopilot.link import STREAMS, mavlink2
+from sitl.autopilot.messages import message
 from sitl.autopilot.modes import (
     FORCE_MAGIC,
     CommandOutcome,
@@ -81,13 +82,14 @@ class Commands:
     def _ack(self, link: Link, msg: Any, outcome: CommandOutcome) -> None:
         self._core.send(
             link,
-            _M.MAVLink_command_ack_message(
-                msg.command,
-                int(outcome.result),
-                0,
-                0,
-                msg.get_srcSystem(),
-                msg.get_srcComponent(),
+            message(
+                "COMMAND_ACK",
+                command=msg.command,
+                result=int(outcome.result),
+                progress=0,
+                result_param2=0,
+                target_system=msg.get_srcSystem(),
+                target_component=msg.get_srcComponent(),
             ),
         )
 
@@ -188,7 +190,7 @@ class Commands:
         name = _ID_NAMES.get(msg_id)
         interval = link.intervals_s.get(name) if name else None
         us = -1 if interval is None else int(interval * 1e6)
-        self._core.send(link, _M.MAVLink_message_interval_message(msg_id, us))
+        self._core.send(link, message("MESSAGE_INTERVAL", message_id=msg_id, interval_us=us))
 
     def _reposition(
         self, p: tuple[float, ...], frame: int | None, vs: VehicleState, health: Health

@@ -16,7 +16,11 @@ from sitl.autopilot.errors import AutopilotConfigError
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-__all__ = ["FaultConfig", "FaultInjector", "FaultState"]
+__all__ = ["MAX_GUST_M_S", "MAX_WIND_M_S", "FaultConfig", "FaultInjector", "FaultState"]
+
+#: Wind beyond a multirotor's reach (per component, and gust RMS), refused as a configuration error.
+MAX_WIND_M_S = 50.0
+MAX_GUST_M_S = 20.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,8 +44,16 @@ class FaultConfig:
             raise AutopilotConfigError(
                 f"faults.battery_remaining must be in [0, 1], got {self.battery_remaining}"
             )
-        if not all(math.isfinite(w) for w in self.wind_ned_m_s) or self.wind_gust_m_s < 0:
-            raise AutopilotConfigError("faults.wind_ned_m_s must be finite, wind_gust_m_s >= 0")
+        if not all(math.isfinite(w) and abs(w) <= MAX_WIND_M_S for w in self.wind_ned_m_s):
+            raise AutopilotConfigError(
+                f"faults.wind_ned_m_s must be finite, each in [-{MAX_WIND_M_S:g}, "
+                f"{MAX_WIND_M_S:g}] m/s, got {self.wind_ned_m_s}"
+            )
+        if not 0.0 <= self.wind_gust_m_s <= MAX_GUST_M_S:  # False for NaN too
+            raise AutopilotConfigError(
+                f"faults.wind_gust_m_s must be in [0, {MAX_GUST_M_S:g}] m/s, "
+                f"got {self.wind_gust_m_s}"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,8 +147,7 @@ class FaultInjector:
     ) -> None:
         """A steady wind (the velocity of the air, NED) plus random gusts of ``gust_m_s`` RMS."""
         wind = (float(north_m_s), float(east_m_s), float(down_m_s))
-        if not all(math.isfinite(w) for w in wind) or not gust_m_s >= 0:
-            raise AutopilotConfigError("wind must be finite and gust_m_s >= 0")
+        FaultConfig(wind_ned_m_s=wind, wind_gust_m_s=float(gust_m_s))  # checks the ranges
         with self._lock:
             self._wind = wind
             self._gust = float(gust_m_s)

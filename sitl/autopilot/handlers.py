@@ -1,8 +1,10 @@
 """What the mock autopilot does with each message that arrives: one ``_on_<message>`` handler each.
 
 Link-level messages (HEARTBEAT, PING, TIMESYNC), the parameter protocol, the mission protocol
-(no mission is stored, so that ground stations finish their handshakes), offboard setpoints (see
-:mod:`sitl.autopilot.setpoints`) and commands (:mod:`sitl.autopilot.commands`). A message for
+(:mod:`sitl.autopilot.missions`), MAVLink FTP (:mod:`sitl.autopilot.ftp`: refused at once),
+offboard setpoints (:mod:`sitl.autopilot.setpoints`) and commands
+(:mod:`sitl.autopilot.commands`). Every reply is built with :func:`sitl.autopilot.messages.message`,
+so that it fits the installed pymavlink. A message for
 another system, or one PX4 would not take, counts as ignored on its link; a message without a
 handler too.
 """
@@ -15,7 +17,10 @@ from typing import TYPE_CHECKING, Any
 from sitl.autopilot.commands import Commands
 from sitl.autopilot.core import LOGGER_NAME
 from sitl.autopilot.errors import ParamError
+from sitl.autopilot.ftp import ftp_reply
 from sitl.autopilot.link import mavlink2
+from sitl.autopilot.messages import message
+from sitl.autopilot.missions import Missions
 from sitl.autopilot.setpoints import global_setpoint, local_setpoint
 
 if TYPE_CHECKING:
@@ -36,9 +41,12 @@ class Handlers:
     def __init__(self, core: AutopilotCore, telemetry: Telemetry) -> None:
         self._core = core
         self._commands = Commands(core, telemetry)
+        self.missions = Missions(core)
 
     def handle(self, link: Link, msg: Any) -> None:
         """Pass ``msg`` to its handler; a message without one counts as ignored on ``link``."""
+        if self.missions.handle(link, msg):
+            return
         kind = msg.get_type()
         handler = getattr(self, f"_on_{kind.lower()}", None)
         if handler is None:
@@ -54,15 +62,25 @@ class Handlers:
             return  # a reply to someone's ping, not a request
         self._core.send(
             link,
-            _M.MAVLink_ping_message(
-                msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+            message(
+                "PING",
+                time_usec=msg.time_usec,
+                seq=msg.seq,
+                target_system=msg.get_srcSystem(),
+                target_component=msg.get_srcComponent(),
             ),
         )
 
     def _on_timesync(self, link: Link, msg: Any) -> None:
         if msg.tc1 != 0:
             return
-        reply = _M.MAVLink_timesync_message(int(self._core.now() * 1e9), msg.ts1, 0, 0)
+        reply = message(
+            "TIMESYNC",
+            tc1=int(self._core.now() * 1e9),
+            ts1=msg.ts1,
+            target_system=msg.get_srcSystem(),
+            target_component=msg.get_srcComponent(),
+        )
         self._core.send(link, reply)
 
     # commands (see sitl.autopilot.commands)
@@ -77,12 +95,13 @@ class Handlers:
 
     def _param_value(self, name: str) -> Any:
         spec = self._core.params.spec(name)
-        return _M.MAVLink_param_value_message(
-            name.encode(),
-            self._core.params.wire_value(name),
-            int(spec.type),
-            len(self._core.params),
-            self._core.params.index(name),
+        return message(
+            "PARAM_VALUE",
+            param_id=name.encode(),
+            param_value=self._core.params.wire_value(name),
+            param_type=int(spec.type),
+            param_count=len(self._core.params),
+            param_index=self._core.params.index(name),
         )
 
     def _on_param_request_list(self, link: Link, msg: Any) -> None:
@@ -126,40 +145,19 @@ class Handlers:
         value_msg = self._param_value(name)  # the new value, or the old one if refused
         self._core.broadcast(value_msg)
 
-    # missions: none stored, so that ground stations finish their handshakes
+    # file transfer: no file system, every request answered at once (see sitl.autopilot.ftp)
 
-    def _on_mission_request_list(self, link: Link, msg: Any) -> None:
-        if not self._core.for_me(msg.target_system, msg.target_component):
+    def _on_file_transfer_protocol(self, link: Link, msg: Any) -> None:
+        if msg.target_network != 0 or not self._core.for_me(
+            msg.target_system, msg.target_component
+        ):
+            link.ignored += 1
             return
-        mission_type = getattr(msg, "mission_type", 0)
-        self._core.send(
-            link,
-            _M.MAVLink_mission_count_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), 0, mission_type, 0
-            ),
-        )
-
-    def _on_mission_count(self, link: Link, msg: Any) -> None:
-        if not self._core.for_me(msg.target_system, msg.target_component):
+        reply = ftp_reply(msg)
+        if reply is None:
+            link.ignored += 1
             return
-        self._mission_ack(link, msg, _M.MAV_MISSION_UNSUPPORTED)
-
-    def _on_mission_clear_all(self, link: Link, msg: Any) -> None:
-        if not self._core.for_me(msg.target_system, msg.target_component):
-            return
-        self._mission_ack(link, msg, _M.MAV_MISSION_ACCEPTED)
-
-    def _mission_ack(self, link: Link, msg: Any, result: int) -> None:
-        self._core.send(
-            link,
-            _M.MAVLink_mission_ack_message(
-                msg.get_srcSystem(),
-                msg.get_srcComponent(),
-                result,
-                getattr(msg, "mission_type", 0),
-                0,
-            ),
-        )
+        self._core.send(link, reply)
 
     # offboard setpoints
 

@@ -107,6 +107,7 @@ class LinkConfig:
                 f"link {self.name!r}: url must be a pymavlink connection string such as "
                 f"'udpout:127.0.0.1:14540', got {self.url!r}"
             )
+        _check_network_url(self.name, self.url)
         for key, rate in self.rates_hz.items():
             if key not in STREAMS:
                 raise AutopilotConfigError(
@@ -123,6 +124,30 @@ class LinkConfig:
         merged = dict(DEFAULT_STREAM_RATES_HZ)
         merged.update(rates_hz)
         return cls(name, url, MappingProxyType(merged))
+
+
+#: pymavlink's network forms, and whether they listen (port 0 lets the system pick one).
+_NETWORK_FORMS = {"udpin": True, "udpout": False, "udp": True, "udpbcast": False,
+                  "tcpin": True, "tcp": False}
+
+
+def _check_network_url(name: str, url: str) -> None:
+    """A UDP or TCP connection string must name a host and a port that exists."""
+    form, _, rest = url.partition(":")
+    listens = _NETWORK_FORMS.get(form)
+    if listens is None:
+        return  # a serial device or another pymavlink form: checked when it is opened
+    host, sep, port_text = rest.rpartition(":")
+    try:
+        port = int(port_text)
+    except ValueError:
+        port = -1
+    lowest = 0 if listens else 1
+    if not sep or not host or not lowest <= port <= 65535:
+        raise AutopilotConfigError(
+            f"link {name!r}: url {url!r} must be {form}:HOST:PORT with PORT in "
+            f"[{lowest}, 65535]"
+        )
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,8 +1,11 @@
 """Offboard setpoints: SET_POSITION_TARGET_LOCAL_NED and _GLOBAL_INT decoded as PX4 reads them.
 
 The type mask's ignore bits become NaN fields of a :class:`sitl.autopilot.vehicle.Setpoint`
-(position bits 0-2, velocity 3-5, acceleration 6-8, yaw and yaw rate); force setpoints are refused
-as PX4 refuses them. Pure functions of the message and the vehicle's state or home.
+(position bits 0-2, velocity 3-5, acceleration 6-8, yaw and yaw rate). The force bit (9) matters
+only when an acceleration field is used: PX4's receiver refuses a force setpoint then and
+otherwise ignores the bit, so the common mask 4088 (bit 9 set, acceleration ignored) is taken.
+Frames other than PX4's (local: LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED; global:
+GLOBAL, RELATIVE_ALT, TERRAIN_ALT and their _INT forms) are refused. Pure functions of the message and the vehicle's state or home.
 """
 
 from __future__ import annotations
@@ -24,13 +27,14 @@ _M = mavlink2
 
 def local_setpoint(msg: Any, vs: VehicleState) -> Setpoint | None:
     """SET_POSITION_TARGET_LOCAL_NED as a setpoint in the local NED frame, or None when PX4
-    would not take it (a force setpoint, an unknown frame, every field ignored).
+    would not take it (a force setpoint with acceleration used, an unknown frame, every field
+    ignored).
 
     Body frames turn with the vehicle's yaw ``vs.yaw_rad``; offset frames add its position.
     """
     mask = int(msg.type_mask)
-    if mask & _M.POSITION_TARGET_TYPEMASK_FORCE_SET:
-        return None  # PX4 does not take force setpoints
+    if _force_used(mask):
+        return None
     pos = _masked((msg.x, msg.y, msg.z), mask, 0)
     vel = _masked((msg.vx, msg.vy, msg.vz), mask, 3)
     acc = _masked((msg.afx, msg.afy, msg.afz), mask, 6)
@@ -53,7 +57,7 @@ def global_setpoint(msg: Any, home: Geodetic, origin: Geodetic) -> Setpoint | No
     ground is flat at home's altitude).
     """
     mask = int(msg.type_mask)
-    if mask & _M.POSITION_TARGET_TYPEMASK_FORCE_SET:
+    if _force_used(mask):
         return None
     frame = int(msg.coordinate_frame)
     pos: tuple[float, float, float] = (NAN, NAN, NAN)
@@ -78,6 +82,16 @@ def global_setpoint(msg: Any, home: Geodetic, origin: Geodetic) -> Setpoint | No
     vel = _masked((msg.vx, msg.vy, msg.vz), mask, 3)
     acc = _masked((msg.afx, msg.afy, msg.afz), mask, 6)
     return _setpoint(pos, vel, acc, msg, mask)
+
+
+_ACCEL_IGNORE = 0b111 << 6
+
+
+def _force_used(mask: int) -> bool:
+    """A force setpoint that would be used: the force bit with an acceleration axis not ignored."""
+    return bool(mask & _M.POSITION_TARGET_TYPEMASK_FORCE_SET) and (
+        mask & _ACCEL_IGNORE != _ACCEL_IGNORE
+    )
 
 
 def _finite_or_nan(value: float) -> float:

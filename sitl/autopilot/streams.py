@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 from mission.frames import geodetic_to_ned
 from sitl.autopilot.core import LOGGER_NAME
 from sitl.autopilot.link import mavlink2
+from sitl.autopilot.messages import message
 from sitl.autopilot.modes import FlightMode, custom_mode_of
 
 if TYPE_CHECKING:
@@ -42,6 +43,7 @@ _SENSORS = (
     | _M.MAV_SYS_STATUS_AHRS
     | _M.MAV_SYS_STATUS_SENSOR_BATTERY
     | _M.MAV_SYS_STATUS_PREARM_CHECK
+    | _M.MAV_SYS_STATUS_GEOFENCE  # no fence stored, so never breached
 )
 _CAPABILITIES = (
     _M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -92,7 +94,9 @@ class Telemetry:
         while outbox:
             severity, text = outbox.popleft()
             log.info("STATUSTEXT %s", text)
-            self._core.broadcast(_M.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+            self._core.broadcast(
+                message("STATUSTEXT", severity=severity, text=text.encode()[:50], id=0, chunk_seq=0)
+            )
 
     def build(self, name: str) -> Any:
         """The current message ``name`` (a stream or AUTOPILOT_VERSION), or None when it cannot
@@ -118,13 +122,14 @@ class Telemetry:
             status = _M.MAV_STATE_ACTIVE
         else:
             status = _M.MAV_STATE_STANDBY
-        return _M.MAVLink_heartbeat_message(
-            _M.MAV_TYPE_QUADROTOR,
-            _M.MAV_AUTOPILOT_PX4,
-            base,
-            custom_mode_of(cmd.mode),
-            status,
-            3,
+        return message(
+            "HEARTBEAT",
+            type=_M.MAV_TYPE_QUADROTOR,
+            autopilot=_M.MAV_AUTOPILOT_PX4,
+            base_mode=base,
+            custom_mode=custom_mode_of(cmd.mode),
+            system_status=status,
+            mavlink_version=3,
         )
 
     def _msg_sys_status(self) -> Any:
@@ -137,84 +142,86 @@ class Telemetry:
             health &= ~_M.MAV_SYS_STATUS_PREARM_CHECK
         if vs.battery_remaining <= self._core.params.get("BAT_CRIT_THR"):
             health &= ~_M.MAV_SYS_STATUS_SENSOR_BATTERY
-        link_drop = 0
-        return _M.MAVLink_sys_status_message(
-            _SENSORS,
-            _SENSORS,
-            health,
-            250,  # load, per mille
-            int(vs.battery_voltage_v * 1000),
-            int(vs.battery_current_a * 100),
-            round(vs.battery_remaining * 100),
-            link_drop,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
+        return message(
+            "SYS_STATUS",
+            onboard_control_sensors_present=_SENSORS,
+            onboard_control_sensors_enabled=_SENSORS,
+            onboard_control_sensors_health=health,
+            load=250,  # per mille
+            voltage_battery=int(vs.battery_voltage_v * 1000),
+            current_battery=int(vs.battery_current_a * 100),
+            battery_remaining=round(vs.battery_remaining * 100),
+            drop_rate_comm=0,
+            errors_comm=0,
+            errors_count1=0,
+            errors_count2=0,
+            errors_count3=0,
+            errors_count4=0,
         )
 
     def _msg_system_time(self) -> Any:
-        return _M.MAVLink_system_time_message(int(time.time() * 1e6), self._core.time_boot_ms())
+        return message(
+            "SYSTEM_TIME",
+            time_unix_usec=int(time.time() * 1e6),
+            time_boot_ms=self._core.time_boot_ms(),
+        )
 
     def _msg_gps_raw_int(self) -> Any:
         vs = self._core.vehicle.state
         usec = int(self._core.now() * 1e6)
         if self._core.fault_state.gps_lost:
-            return _M.MAVLink_gps_raw_int_message(
-                usec, _M.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 65535, 65535, 0,
-                0, 0, 0, 0, 0, 0,
+            return message(
+                "GPS_RAW_INT", time_usec=usec, fix_type=_M.GPS_FIX_TYPE_NO_FIX, lat=0, lon=0,
+                alt=0, eph=65535, epv=65535, vel=65535, cog=65535, satellites_visible=0,
             )
         geo = self._core.geodetic(vs)
         vn, ve, _ = vs.velocity_ned_m_s
         cog = (math.degrees(math.atan2(ve, vn)) % 360.0) if vs.ground_speed_m_s > 0.2 else 0.0
-        return _M.MAVLink_gps_raw_int_message(
-            usec,
-            _M.GPS_FIX_TYPE_3D_FIX,
-            round(geo.lat_deg * 1e7),
-            round(geo.lon_deg * 1e7),
-            round(geo.alt_amsl_m * 1000),
-            70,  # eph, cm (HDOP 0.7)
-            100,  # epv
-            round(vs.ground_speed_m_s * 100),
-            round(cog * 100) % 36000,
-            14,
-            round(geo.alt_amsl_m * 1000),  # ellipsoid height: no geoid model
-            500,  # h_acc, mm
-            800,  # v_acc
-            200,  # vel_acc, mm/s
-            0,
-            0,
+        return message(
+            "GPS_RAW_INT",
+            time_usec=usec,
+            fix_type=_M.GPS_FIX_TYPE_3D_FIX,
+            lat=round(geo.lat_deg * 1e7),
+            lon=round(geo.lon_deg * 1e7),
+            alt=round(geo.alt_amsl_m * 1000),
+            eph=70,  # cm (HDOP 0.7)
+            epv=100,
+            vel=round(vs.ground_speed_m_s * 100),
+            cog=round(cog * 100) % 36000,
+            satellites_visible=14,
+            alt_ellipsoid=round(geo.alt_amsl_m * 1000),  # no geoid model
+            h_acc=500,  # mm
+            v_acc=800,
+            vel_acc=200,  # mm/s
         )
 
     def _msg_attitude(self) -> Any:
         vs = self._core.vehicle.state
-        return _M.MAVLink_attitude_message(
-            self._core.time_boot_ms(),
-            vs.roll_rad,
-            vs.pitch_rad,
-            vs.yaw_rad,
-            vs.roll_rate_rad_s,
-            vs.pitch_rate_rad_s,
-            vs.yaw_rate_rad_s,
+        return message(
+            "ATTITUDE",
+            time_boot_ms=self._core.time_boot_ms(),
+            roll=vs.roll_rad,
+            pitch=vs.pitch_rad,
+            yaw=vs.yaw_rad,
+            rollspeed=vs.roll_rate_rad_s,
+            pitchspeed=vs.pitch_rate_rad_s,
+            yawspeed=vs.yaw_rate_rad_s,
         )
 
     def _msg_attitude_quaternion(self) -> Any:
         vs = self._core.vehicle.state
         q = _quaternion_from_euler(vs.roll_rad, vs.pitch_rad, vs.yaw_rad)
-        return _M.MAVLink_attitude_quaternion_message(
-            self._core.time_boot_ms(),
-            q[0],
-            q[1],
-            q[2],
-            q[3],
-            vs.roll_rate_rad_s,
-            vs.pitch_rate_rad_s,
-            vs.yaw_rate_rad_s,
-            [0.0, 0.0, 0.0, 0.0],
+        return message(
+            "ATTITUDE_QUATERNION",
+            time_boot_ms=self._core.time_boot_ms(),
+            q1=q[0],
+            q2=q[1],
+            q3=q[2],
+            q4=q[3],
+            rollspeed=vs.roll_rate_rad_s,
+            pitchspeed=vs.pitch_rate_rad_s,
+            yawspeed=vs.yaw_rate_rad_s,
+            repr_offset_q=[0.0, 0.0, 0.0, 0.0],
         )
 
     def _msg_local_position_ned(self) -> Any:
@@ -222,8 +229,9 @@ class Telemetry:
             return None  # no valid local position estimate
         vs = self._core.vehicle.state
         p, v = vs.position_ned_m, vs.velocity_ned_m_s
-        return _M.MAVLink_local_position_ned_message(
-            self._core.time_boot_ms(), p[0], p[1], p[2], v[0], v[1], v[2]
+        return message(
+            "LOCAL_POSITION_NED", time_boot_ms=self._core.time_boot_ms(),
+            x=p[0], y=p[1], z=p[2], vx=v[0], vy=v[1], vz=v[2],
         )
 
     def _msg_global_position_int(self) -> Any:
@@ -233,16 +241,17 @@ class Telemetry:
         geo = self._core.geodetic(vs)
         v = vs.velocity_ned_m_s
         hdg = round(math.degrees(vs.yaw_rad) % 360.0 * 100) % 36000
-        return _M.MAVLink_global_position_int_message(
-            self._core.time_boot_ms(),
-            round(geo.lat_deg * 1e7),
-            round(geo.lon_deg * 1e7),
-            round(geo.alt_amsl_m * 1000),
-            round((geo.alt_amsl_m - self._core.home.alt_amsl_m) * 1000),
-            _clip16(v[0] * 100),
-            _clip16(v[1] * 100),
-            _clip16(v[2] * 100),
-            hdg,
+        return message(
+            "GLOBAL_POSITION_INT",
+            time_boot_ms=self._core.time_boot_ms(),
+            lat=round(geo.lat_deg * 1e7),
+            lon=round(geo.lon_deg * 1e7),
+            alt=round(geo.alt_amsl_m * 1000),
+            relative_alt=round((geo.alt_amsl_m - self._core.home.alt_amsl_m) * 1000),
+            vx=_clip16(v[0] * 100),
+            vy=_clip16(v[1] * 100),
+            vz=_clip16(v[2] * 100),
+            hdg=hdg,
         )
 
     def _msg_vfr_hud(self) -> Any:
@@ -251,13 +260,14 @@ class Telemetry:
         v, w = vs.velocity_ned_m_s, self._core.wind
         air = math.hypot(v[0] - w[0], v[1] - w[1])
         throttle = 0 if not vs.motors_on else 50
-        return _M.MAVLink_vfr_hud_message(
-            air,
-            vs.ground_speed_m_s,
-            round(math.degrees(vs.yaw_rad) % 360.0) % 360,
-            throttle,
-            geo.alt_amsl_m,
-            -vs.velocity_ned_m_s[2],
+        return message(
+            "VFR_HUD",
+            airspeed=air,
+            groundspeed=vs.ground_speed_m_s,
+            heading=round(math.degrees(vs.yaw_rad) % 360.0) % 360,
+            throttle=throttle,
+            alt=geo.alt_amsl_m,
+            climb=-vs.velocity_ned_m_s[2],
         )
 
     def _msg_battery_status(self) -> Any:
@@ -276,61 +286,66 @@ class Telemetry:
             charge = _M.MAV_BATTERY_CHARGE_STATE_OK
         current = max(vs.battery_current_a, 0.01)
         time_remaining = int(remaining * bat.capacity_mah / 1000.0 / current * 3600.0)
-        return _M.MAVLink_battery_status_message(
-            0,
-            _M.MAV_BATTERY_FUNCTION_ALL,
-            _M.MAV_BATTERY_TYPE_LIPO,
-            2500,  # 25 degC
-            voltages,
-            int(vs.battery_current_a * 100),
-            int(vs.battery_consumed_mah),
-            -1,
-            round(remaining * 100),
-            time_remaining,
-            charge,
-            [0, 0, 0, 0],
-            0,
-            0,
+        return message(
+            "BATTERY_STATUS",
+            id=0,
+            battery_function=_M.MAV_BATTERY_FUNCTION_ALL,
+            type=_M.MAV_BATTERY_TYPE_LIPO,
+            temperature=2500,  # 25 degC
+            voltages=voltages,
+            current_battery=int(vs.battery_current_a * 100),
+            current_consumed=int(vs.battery_consumed_mah),
+            energy_consumed=-1,
+            battery_remaining=round(remaining * 100),
+            time_remaining=time_remaining,
+            charge_state=charge,
+            voltages_ext=[0, 0, 0, 0],
+            mode=0,
+            fault_bitmask=0,
         )
 
     def _msg_extended_sys_state(self) -> Any:
         vs = self._core.vehicle.state
-        return _M.MAVLink_extended_sys_state_message(
-            _M.MAV_VTOL_STATE_UNDEFINED, int(self._core.commander.landed_state(vs))
+        return message(
+            "EXTENDED_SYS_STATE",
+            vtol_state=_M.MAV_VTOL_STATE_UNDEFINED,
+            landed_state=int(self._core.commander.landed_state(vs)),
         )
 
     def _msg_home_position(self) -> Any:
         home = self._core.home
         n, e, d = geodetic_to_ned(home, self._core.origin).as_array()
-        return _M.MAVLink_home_position_message(
-            round(home.lat_deg * 1e7),
-            round(home.lon_deg * 1e7),
-            round(home.alt_amsl_m * 1000),
-            float(n),
-            float(e),
-            float(d),
-            [1.0, 0.0, 0.0, 0.0],
-            0.0,
-            0.0,
-            0.0,
-            int(self._core.now() * 1e6),
+        return message(
+            "HOME_POSITION",
+            latitude=round(home.lat_deg * 1e7),
+            longitude=round(home.lon_deg * 1e7),
+            altitude=round(home.alt_amsl_m * 1000),
+            x=float(n),
+            y=float(e),
+            z=float(d),
+            q=[1.0, 0.0, 0.0, 0.0],
+            approach_x=0.0,
+            approach_y=0.0,
+            approach_z=0.0,
+            time_usec=int(self._core.now() * 1e6),
         )
 
     def _msg_autopilot_version(self) -> Any:
         uid = 0x5745_4544_5343_4F55  # "WEEDSCOU"
-        return _M.MAVLink_autopilot_version_message(
-            _CAPABILITIES,
-            _PX4_VERSION,
-            0,
-            0,
-            0,
-            [0] * 8,
-            [0] * 8,
-            [0] * 8,
-            0,
-            0,
-            uid,
-            [0] * 18,
+        return message(
+            "AUTOPILOT_VERSION",
+            capabilities=_CAPABILITIES,
+            flight_sw_version=_PX4_VERSION,
+            middleware_sw_version=0,
+            os_sw_version=0,
+            board_version=0,
+            flight_custom_version=[0] * 8,
+            middleware_custom_version=[0] * 8,
+            os_custom_version=[0] * 8,
+            vendor_id=0,
+            product_id=0,
+            uid=uid,
+            uid2=[0] * 18,
         )
 
 

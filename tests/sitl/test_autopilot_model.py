@@ -268,7 +268,8 @@ def test_configuration_is_validated_with_the_key() -> None:
 
 
 def test_a_link_that_cannot_open_raises_link_error() -> None:
-    autopilot = MockAutopilot(AutopilotConfig(links=(LinkConfig("a", "udpin:not-a-port"),)))
+    # passes the configuration's check (a host, a port in range), pymavlink refuses it on opening
+    autopilot = MockAutopilot(AutopilotConfig(links=(LinkConfig("a", "udpin:127.0.0.1:1:2"),)))
     with pytest.raises(LinkError, match="cannot open"):
         autopilot.start()
     assert not autopilot.running
