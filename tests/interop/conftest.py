@@ -44,6 +44,20 @@ def recv(
     pytest.fail(f"no {kind} meeting the condition in {timeout_s} s; last {last}")
 
 
+def recv_mode(conn: Any, mode: str, timeout_s: float, texts: list[str] | None = None) -> Any:
+    """The next HEARTBEAT in ``mode`` (mavutil's name), keeping the STATUSTEXTs seen meanwhile
+    in ``texts`` (receiving one type drops the others)."""
+
+    def wanted(msg: Any) -> bool:
+        if msg.get_type() == "STATUSTEXT":
+            if texts is not None:
+                texts.append(msg.text)
+            return False
+        return bool(mavutil.mode_string_v10(msg) == mode)
+
+    return recv(conn, ["HEARTBEAT", "STATUSTEXT"], timeout_s, wanted)
+
+
 def no_message(conn: Any, kind: str, duration_s: float,
                condition: Callable[[Any], bool] | None = None) -> None:
     """Fail if a ``kind`` message meeting ``condition`` arrives within ``duration_s``."""
