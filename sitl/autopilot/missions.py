@@ -157,27 +157,26 @@ class Missions:
             return
         item = items[seq]
         scale = _scale(item.frame)
-        self._core.send(
-            link,
-            message(
-                "MISSION_ITEM_INT" if as_int else "MISSION_ITEM",
-                target_system=msg.get_srcSystem(),
-                target_component=msg.get_srcComponent(),
-                seq=seq,
-                frame=item.frame,
-                command=item.command,
-                current=item.current,
-                autocontinue=item.autocontinue,
-                param1=item.params[0],
-                param2=item.params[1],
-                param3=item.params[2],
-                param4=item.params[3],
-                x=item.x if as_int else item.x / scale,
-                y=item.y if as_int else item.y / scale,
-                z=item.z,
-                mission_type=mission_type,
-            ),
-        )
+        fields = {
+            "target_system": msg.get_srcSystem(),
+            "target_component": msg.get_srcComponent(),
+            "seq": seq,
+            "frame": item.frame,
+            "command": item.command,
+            "current": item.current,
+            "autocontinue": item.autocontinue,
+            "param1": item.params[0],
+            "param2": item.params[1],
+            "param3": item.params[2],
+            "param4": item.params[3],
+            "z": item.z,
+            "mission_type": mission_type,
+        }
+        if as_int:
+            reply = message("MISSION_ITEM_INT", x=item.x, y=item.y, **fields)
+        else:
+            reply = message("MISSION_ITEM", x=item.x / scale, y=item.y / scale, **fields)
+        self._core.send(link, reply)
 
     # uploads and clearing
 

@@ -273,3 +273,35 @@ def test_a_link_that_cannot_open_raises_link_error() -> None:
     with pytest.raises(LinkError, match="cannot open"):
         autopilot.start()
     assert not autopilot.running
+
+
+def test_takeoff_altitude_follows_px4s_navigator() -> None:
+    """NaN: MIS_TAKEOFF_ALT, said at info level; lower: raised with a critical message; above
+    the vehicle already: kept, never a descent (navigator's takeoff.cpp)."""
+    sim = Sim(MIS_TAKEOFF_ALT=3.0)
+    assert sim.arm() is MavResult.ACCEPTED
+    sim.commander.outbox.clear()
+    assert sim.commander.takeoff(sim.t, sim.vehicle.state, sim.health, 1.0).accepted
+    assert list(sim.commander.outbox) == [(2, "Using minimum takeoff altitude: 3.00 m")]
+    sim.run(4.0)
+    assert sim.commander.mode is FlightMode.HOLD
+    assert sim.vehicle.state.altitude_m == pytest.approx(3.0, abs=0.8)
+
+    sim.commander.outbox.clear()
+    assert sim.commander.takeoff(sim.t, sim.vehicle.state, sim.health, 2.95).accepted
+    assert list(sim.commander.outbox) == []  # within 10 cm of the minimum: no complaint
+    sim.run(3.0)
+    sim.commander.outbox.clear()
+    sim.params.set("MIS_TAKEOFF_ALT", 1.0)
+    altitude = sim.vehicle.state.altitude_m
+    assert sim.commander.takeoff(sim.t, sim.vehicle.state, sim.health, 2.0).accepted
+    assert list(sim.commander.outbox) == [(2, "Already higher than takeoff altitude")]
+    sim.run(2.0)
+    assert sim.vehicle.state.altitude_m == pytest.approx(altitude, abs=0.1)
+
+    sim.commander.outbox.clear()
+    sim.params.set("MIS_TAKEOFF_ALT", 5.0)
+    assert sim.commander.takeoff(sim.t, sim.vehicle.state, sim.health, None).accepted
+    assert list(sim.commander.outbox) == [(6, "Using minimum takeoff altitude: 5.00 m")]
+    sim.run(4.0)
+    assert sim.vehicle.state.altitude_m == pytest.approx(5.0, abs=0.8)
