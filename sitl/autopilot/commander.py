@@ -15,9 +15,10 @@ PX4 behaviour reproduced (PX4 v1.14/v1.15, ``src/modules/commander``):
   without taking off. After disarming, the mode returns to the last user-selected mode that allows
   arming (``UserModeIntention``), Hold if that was Offboard and the setpoints are gone.
 - Takeoff climbs at ``MPC_TKO_SPEED`` to the command's altitude, at least ``MIS_TAKEOFF_ALT``
-  above home (a STATUSTEXT says when it was raised), and switches to Hold. Land descends at ``MPC_Z_V_AUTO_DN`` above ``MPC_LAND_ALT1``, slowing to
-  ``MPC_LAND_SPEED`` at ``MPC_LAND_ALT2``. Return climbs to ``RTL_RETURN_ALT``, flies home at
-  ``MPC_XY_CRUISE``, descends to ``RTL_DESCEND_ALT``, waits ``RTL_LAND_DELAY`` and lands.
+  above home (a STATUSTEXT says when it was raised), and switches to Hold. Land descends at
+  ``MPC_Z_V_AUTO_DN`` above ``MPC_LAND_ALT1``, slowing to ``MPC_LAND_SPEED`` at ``MPC_LAND_ALT2``.
+  Return climbs to ``RTL_RETURN_ALT``, flies home at ``MPC_XY_CRUISE``, descends to
+  ``RTL_DESCEND_ALT``, waits ``RTL_LAND_DELAY`` and lands.
 - Offboard is entered only while setpoints arrive within ``COM_OF_LOSS_T``. When they stop for
   longer, the failsafe switches to Hold at once and, after ``COM_FAIL_ACT_T`` (PX4's failsafe
   reaction delay, spent in Hold), takes the ``COM_OBL_RC_ACT`` action. The position, altitude and
@@ -47,6 +48,7 @@ from sitl.autopilot.modes import (
     Health,
     LandedState,
     MavResult,
+    takeoff_altitude_m,
 )
 from sitl.autopilot.vehicle import NAN, MotionLimits, Setpoint, VehicleState
 
@@ -215,20 +217,11 @@ class Commander:
         if not health.position_ok:
             self._say(4, "Takeoff denied: no position estimate")
             return CommandOutcome(MavResult.TEMPORARILY_REJECTED, "no position estimate")
-        # PX4's navigator (takeoff.cpp): no altitude means MIS_TAKEOFF_ALT, a lower one is raised
-        # to it with a warning, and a take-off never descends
-        minimum = self._p("MIS_TAKEOFF_ALT")
-        alt = altitude_above_home_m
-        if alt is None or not math.isfinite(alt):
-            alt = minimum
-            self._say(6, f"Using minimum takeoff altitude: {minimum:.2f} m")
-        elif alt < minimum:
-            if alt < minimum - 0.1:
-                self._say(2, f"Using minimum takeoff altitude: {minimum:.2f} m")
-            alt = minimum
-        if alt < vs.altitude_m:
-            alt = vs.altitude_m
-            self._say(2, "Already higher than takeoff altitude")
+        alt, texts = takeoff_altitude_m(
+            altitude_above_home_m, self._p("MIS_TAKEOFF_ALT"), vs.altitude_m
+        )
+        for severity, text in texts:
+            self._say(severity, text)
         self._takeoff_alt_m = max(alt, 0.5)
         self._set_mode(FlightMode.TAKEOFF, vs, user=True)
         return ACCEPTED

@@ -1,12 +1,13 @@
 """PX4's flight modes and custom-mode numbers, and the types the mock's commander answers with.
 
 ``main << 16 | sub << 24`` custom modes (PX4's ``px4_custom_mode.h``), the MAVLink command
-results, the landed states, the health switches and a command's outcome. The state machine that
-uses them is :mod:`sitl.autopilot.commander`.
+results, the landed states, the health switches, a command's outcome, and PX4's rule for the
+take-off altitude. The state machine that uses them is :mod:`sitl.autopilot.commander`.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum, IntEnum
 
@@ -23,6 +24,7 @@ __all__ = [
     "Px4MainMode",
     "custom_mode_of",
     "mode_from_custom",
+    "takeoff_altitude_m",
 ]
 
 FORCE_MAGIC = 21196.0
@@ -136,3 +138,27 @@ class CommandOutcome:
 
 
 ACCEPTED = CommandOutcome(MavResult.ACCEPTED)
+
+
+def takeoff_altitude_m(
+    requested_m: float | None, minimum_m: float, current_m: float
+) -> tuple[float, list[tuple[int, str]]]:
+    """The take-off altitude above home and the STATUSTEXTs (severity, text) that go with it.
+
+    PX4's navigator (``src/modules/navigator/takeoff.cpp``): no altitude (NaN) means the minimum
+    ``MIS_TAKEOFF_ALT``, said at info level; a lower one is raised to it with a critical message
+    (unless within 10 cm); a take-off never descends below the vehicle's altitude.
+    """
+    texts: list[tuple[int, str]] = []
+    alt = requested_m
+    if alt is None or not math.isfinite(alt):
+        alt = minimum_m
+        texts.append((6, f"Using minimum takeoff altitude: {minimum_m:.2f} m"))
+    elif alt < minimum_m:
+        if alt < minimum_m - 0.1:
+            texts.append((2, f"Using minimum takeoff altitude: {minimum_m:.2f} m"))
+        alt = minimum_m
+    if alt < current_m:
+        alt = current_m
+        texts.append((2, "Already higher than takeoff altitude"))
+    return alt, texts

@@ -5,7 +5,8 @@ The type mask's ignore bits become NaN fields of a :class:`sitl.autopilot.vehicl
 only when an acceleration field is used: PX4's receiver refuses a force setpoint then and
 otherwise ignores the bit, so the common mask 4088 (bit 9 set, acceleration ignored) is taken.
 Frames other than PX4's (local: LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED; global:
-GLOBAL, RELATIVE_ALT, TERRAIN_ALT and their _INT forms) are refused. Pure functions of the message and the vehicle's state or home.
+GLOBAL, RELATIVE_ALT, TERRAIN_ALT and their _INT forms) are refused. Pure functions of the
+message and the vehicle's state or home.
 """
 
 from __future__ import annotations

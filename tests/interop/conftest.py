@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
@@ -21,6 +20,9 @@ from pymavlink import mavutil
 from sitl.autopilot import AutopilotConfig, LinkConfig, MockAutopilot, free_udp_port
 from tests.fast_telemetry import FAST_RATES_HZ
 from tests.sitl.conftest import TEST_PARAMS
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Iterator, Mapping
 
 GCS_SYSID = 255
 GCS_COMPID = 190

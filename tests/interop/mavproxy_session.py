@@ -8,6 +8,7 @@ fails with the output seen so far.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import re
@@ -80,10 +81,8 @@ class MavProxy:
         """Stop this MAVProxy process (end of input, then SIGTERM, then SIGKILL)."""
         proc = self._proc
         if proc.stdin is not None:
-            try:
+            with contextlib.suppress(OSError):  # it may have gone already
                 proc.stdin.close()
-            except OSError:
-                pass
         for stop in (proc.terminate, proc.kill):
             if proc.poll() is not None:
                 break

@@ -10,8 +10,7 @@ PX4's message, a mode change to Land that ends disarmed, and UNSUPPORTED for an 
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
-from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 
@@ -19,6 +18,10 @@ from sitl.autopilot import DEFAULT_HOME
 from sitl.autopilot.params import PARAM_SPECS
 from tests.interop.conftest import Gcs, gcs_session
 from tests.interop.mavproxy_session import MavProxy
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
+    from pathlib import Path
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -17,14 +17,16 @@ from __future__ import annotations
 import struct
 import threading
 import time
-from collections.abc import Iterator
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 from pymavlink import mavutil
 
 from sitl.autopilot import DEFAULT_HOME
 from tests.interop.conftest import Gcs, command, gcs_session, recv, recv_mode
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
 
 pytestmark = pytest.mark.timeout(30)
 
