@@ -189,7 +189,7 @@ class Commands:
     def _send_interval(self, link: Link, msg_id: int) -> None:
         name = _ID_NAMES.get(msg_id)
         interval = link.intervals_s.get(name) if name else None
-        us = -1 if interval is None else int(interval * 1e6)
+        us = -1 if interval is None else round(interval * 1e6)
         self._core.send(link, message("MESSAGE_INTERVAL", message_id=msg_id, interval_us=us))
 
     def _reposition(

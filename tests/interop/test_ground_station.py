@@ -14,7 +14,15 @@ import pytest
 from pymavlink import mavparm, mavutil, mavwp
 
 from sitl.autopilot import DEFAULT_HOME
-from tests.interop.conftest import GCS_COMPID, GCS_SYSID, NAN, Gcs, command, recv
+from tests.interop.conftest import (
+    GCS_COMPID,
+    GCS_SYSID,
+    NAN,
+    Gcs,
+    command,
+    no_message,
+    recv,
+)
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -61,6 +69,20 @@ def test_identity_heartbeat_version_health_timesync_ping_and_ftp(gcs: Gcs) -> No
     assert (seq, session, opcode, size, req_opcode) == (6, 1, 129, 1, 4)  # NAK of OpenFileRO
     assert bytes(reply.payload)[12] == 10  # FileNotFound
     assert (reply.target_system, reply.target_component) == (GCS_SYSID, GCS_COMPID)
+
+
+def test_message_intervals_are_set_and_reported_per_link(gcs: Gcs) -> None:
+    conn, vfr = gcs.conn, M.MAVLINK_MSG_ID_VFR_HUD
+    assert command(conn, M.MAV_CMD_SET_MESSAGE_INTERVAL, vfr, 50_000).result == M.MAV_RESULT_ACCEPTED
+    assert command(conn, M.MAV_CMD_GET_MESSAGE_INTERVAL, vfr).result == M.MAV_RESULT_ACCEPTED
+    assert recv(conn, "MESSAGE_INTERVAL", 3.0).interval_us == 50_000
+    assert command(conn, M.MAV_CMD_SET_MESSAGE_INTERVAL, vfr, -1).result == M.MAV_RESULT_ACCEPTED
+    command(conn, M.MAV_CMD_GET_MESSAGE_INTERVAL, vfr)
+    assert recv(conn, "MESSAGE_INTERVAL", 3.0).interval_us == -1
+    no_message(conn, "VFR_HUD", 1.0)
+    assert command(conn, M.MAV_CMD_SET_MESSAGE_INTERVAL, 99_999, 0).result == (
+        M.MAV_RESULT_UNSUPPORTED
+    )
 
 
 def test_full_parameter_list_has_consistent_indices_and_a_set_echoes(gcs: Gcs) -> None:
