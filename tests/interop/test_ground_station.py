@@ -73,7 +73,8 @@ def test_identity_heartbeat_version_health_timesync_ping_and_ftp(gcs: Gcs) -> No
 
 def test_message_intervals_are_set_and_reported_per_link(gcs: Gcs) -> None:
     conn, vfr = gcs.conn, M.MAVLINK_MSG_ID_VFR_HUD
-    assert command(conn, M.MAV_CMD_SET_MESSAGE_INTERVAL, vfr, 50_000).result == M.MAV_RESULT_ACCEPTED
+    ack = command(conn, M.MAV_CMD_SET_MESSAGE_INTERVAL, vfr, 50_000)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
     assert command(conn, M.MAV_CMD_GET_MESSAGE_INTERVAL, vfr).result == M.MAV_RESULT_ACCEPTED
     assert recv(conn, "MESSAGE_INTERVAL", 3.0).interval_us == 50_000
     assert command(conn, M.MAV_CMD_SET_MESSAGE_INTERVAL, vfr, -1).result == M.MAV_RESULT_ACCEPTED
