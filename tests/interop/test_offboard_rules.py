@@ -137,6 +137,7 @@ def test_a_4088_stream_flies_offboard_and_its_loss_ends_it_after_com_of_loss_t(
     last = stream.stop()
     recv_mode(conn, "LOITER", 3.0, texts)
     left_s = time.monotonic() - last
+    print(f"\nOffboard left {left_s:.2f} s after the last setpoint (COM_OF_LOSS_T {LOSS_T_S} s)")
     # out of Offboard after COM_OF_LOSS_T (plus the 10 Hz heartbeat's and the loop's delay)
     assert LOSS_T_S - 0.05 <= left_s <= LOSS_T_S + 0.5, left_s
     # COM_OBL_RC_ACT 4 (the mock's default): Land after COM_FAIL_ACT_T in Hold
