@@ -80,14 +80,19 @@ def test_good_options_run_until_sigterm_and_exit_0() -> None:
          "--gust", "0.5", "--wind", "1,2", "--home-alt", "488", "--status-interval-s", "0"],
         cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True,
     )
+    seen: list[str] = []
     try:
-        time.sleep(2.0)
-        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+        assert proc.stderr is not None
+        deadline = time.monotonic() + 20.0
+        # up once it has listed its links (the signal handlers are installed before)
+        while not any(line.startswith("link gcs:") for line in seen):
+            assert time.monotonic() < deadline and proc.poll() is None, "".join(seen)
+            seen.append(proc.stderr.readline())
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert proc.returncode == 0, err
-    assert "link api: udpout:127.0.0.1:" in err
+    assert proc.returncode == 0, "".join(seen) + err
+    assert any(line.startswith("link api: udpout:127.0.0.1:") for line in seen)
