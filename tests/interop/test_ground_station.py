@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import struct
+from typing import Any
 
 import pytest
 from pymavlink import mavparm, mavutil, mavwp
@@ -125,15 +126,15 @@ def test_mission_download_of_every_type_is_answered(gcs: Gcs, mission_type: int)
     assert (count.target_system, count.target_component) == (GCS_SYSID, GCS_COMPID)
 
 
-def _upload(conn: object, items: list[object], mission_type: int) -> object:
+def _upload(conn: Any, items: list[Any], mission_type: int) -> Any:
     """The upload handshake as a ground station drives it: COUNT, then each requested item."""
-    conn.mav.mission_count_send(1, 1, len(items), mission_type)  # type: ignore[attr-defined]
+    conn.mav.mission_count_send(1, 1, len(items), mission_type)
     while True:
         msg = recv(conn, ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 3.0)
         if msg.get_type() == "MISSION_ACK":
             return msg
         assert msg.mission_type == mission_type
-        conn.mav.send(items[msg.seq])  # type: ignore[attr-defined]
+        conn.mav.send(items[msg.seq])
 
 
 def test_mission_upload_download_and_clear(gcs: Gcs) -> None:
@@ -152,7 +153,8 @@ def test_mission_upload_download_and_clear(gcs: Gcs) -> None:
     assert recv(conn, "MISSION_COUNT", 3.0).count == 3
     for seq in range(3):
         conn.mav.mission_request_int_send(1, 1, seq, M.MAV_MISSION_TYPE_MISSION)
-        item = recv(conn, "MISSION_ITEM_INT", 3.0, lambda m, s=seq: m.seq == s)
+        item = recv(conn, "MISSION_ITEM_INT", 3.0)
+        assert item.seq == seq
         sent = loader.wp(seq)
         assert (item.x, item.y, item.z, item.command) == (sent.x, sent.y, sent.z, sent.command)
     conn.mav.mission_request_send(1, 1, 1, M.MAV_MISSION_TYPE_MISSION)  # the float form
@@ -172,7 +174,7 @@ def test_mission_upload_download_and_clear(gcs: Gcs) -> None:
         assert recv(conn, "MISSION_COUNT", 3.0).count == 0
 
 
-def _relative_alt_m(conn: object) -> float:
+def _relative_alt_m(conn: Any) -> float:
     return float(recv(conn, "GLOBAL_POSITION_INT", 3.0).relative_alt) / 1000.0
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import re
 import struct
 from pathlib import Path
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
@@ -25,8 +26,8 @@ SOURCES = Path(__file__).resolve().parents[2] / "sitl" / "autopilot"
 M = mavlink2
 
 
-def _pack(msg: object) -> bytes:
-    return bytes(msg.pack(mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)))  # type: ignore[attr-defined]
+def _pack(msg: Any) -> bytes:
+    return bytes(msg.pack(mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)))
 
 
 def test_every_message_the_mock_sends_is_in_the_installed_dialect() -> None:
