@@ -60,22 +60,20 @@ import math
 import time
 from typing import TYPE_CHECKING, Any, TypeVar
 
-import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError, System
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
 from mavsdk.asyncio.plugins.offboard import (
-    AccelerationNed,
     OffboardAsync,
     OffboardError,
     OffboardResult,
-    PositionNedYaw,
-    VelocityNedYaw,
 )
-from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from companion.autopilot.cache import TelemetryCache
+from companion.autopilot.offboard import ned_setpoint
+from companion.autopilot.params import read_float_params
 from companion.autopilot.streams import TelemetryStreams
+from companion.autopilot.waiting import explanation, wait_for
 from companion.errors import VehicleError, VehicleTimeout
 
 if TYPE_CHECKING:
@@ -96,8 +94,6 @@ PRESTREAM_S = 0.5
 PRESTREAM_RATE_HZ = 20.0
 #: How close to the requested altitude a take-off counts as done (m).
 TAKEOFF_TOLERANCE_M = 0.5
-#: After a refusal, how long to wait for the status text that explains it (s).
-STATUSTEXT_GRACE_S = 0.5
 
 
 class MavsdkAutopilot:
@@ -314,62 +310,21 @@ class MavsdkAutopilot:
         missing: Callable[[], str] | None = None,
         since_s: float | None = None,
     ) -> None:
-        """Wait for telemetry that makes ``predicate`` true; VehicleTimeout names what is
-        missing and the last values seen."""
-        try:
-            async with asyncio.timeout(timeout_s):
-                while not predicate():
-                    await self._streams.wait_update()
-        except TimeoutError as exc:
-            lack = f" (missing: {missing()})" if missing is not None else ""
-            said = self._said(since_s) if since_s is not None else ""
-            raise VehicleTimeout(
-                f"{what}: not reached in {timeout_s:g} s{lack}; {self._describe()}{said}"
-            ) from exc
+        """Wait for telemetry that makes ``predicate`` true (see :func:`wait_for`)."""
+        await wait_for(self._streams, self._cache, what, predicate, timeout_s, missing, since_s)
 
     async def wait_ready(self, timeout_s: float) -> None:
         """Wait until the vehicle could fly: global position ok, home position known (and
         received, which latches the local frame's reference), armable."""
         self._require(self._telemetry)
-
-        def lacking() -> list[str]:
-            s = self.status()
-            out = []
-            if not s.global_position_ok:
-                out.append("global position")
-            if not s.home_position_ok or self._cache.reference is None:
-                out.append("home position")
-            if not s.armable:
-                out.append("armable (pre-arm checks)")
-            if not self._cache.has_position:
-                out.append("local position telemetry")
-            return out
-
-        await self._wait_until(
-            "wait_ready",
-            lambda: not lacking(),
-            timeout_s,
-            lambda: ", ".join(lacking()),
-            since_s=time.monotonic(),
-        )
+        cache = self._cache
+        await self._wait_until("wait_ready", lambda: not cache.not_ready(), timeout_s,
+                               lambda: ", ".join(cache.not_ready()), since_s=time.monotonic())
 
     async def read_params(self, names: Sequence[str], timeout_s: float) -> dict[str, float]:
         """The autopilot's float parameters ``names`` (PX4's ``MPC_XY_VEL_MAX``, ...); a name
         that cannot be read within ``timeout_s`` (each) is left out."""
-        system = self._require(self._system)
-        plugin = ParamAsync(system)
-        values: dict[str, float] = {}
-        try:
-            for name in names:
-                try:
-                    async with asyncio.timeout(timeout_s):
-                        values[name] = float(await plugin.get_param_float(name))
-                except (ParamError, TimeoutError, ValueError) as exc:
-                    log.warning("parameter %s could not be read: %s", name, exc)
-        finally:
-            with contextlib.suppress(Exception):
-                plugin.destroy()
-        return values
+        return await read_float_params(self._require(self._system), names, timeout_s)
 
     async def wait_home(self, timeout_s: float) -> Geodetic:
         """Wait for the first home position (which latches the local frame's reference) and
@@ -427,14 +382,8 @@ class MavsdkAutopilot:
         return since
 
     async def _explanation(self, since_s: float) -> str:
-        """The status texts sent since ``since_s``, waiting briefly for one to arrive (PX4 sends
-        the reason of a refusal as a STATUSTEXT, which may trail the command's ACK)."""
-        if not self._said_since(since_s):
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(STATUSTEXT_GRACE_S):
-                    while not self._said_since(since_s):
-                        await self._streams.wait_update()
-        return self._said(since_s)
+        """The status texts sent since ``since_s`` (see :func:`explanation`)."""
+        return await explanation(self._streams, self._cache, since_s)
 
     async def arm(self) -> None:
         """Arm, and wait until telemetry reports it armed."""
@@ -510,26 +459,7 @@ class MavsdkAutopilot:
         offboard = self._offboard
         if offboard is None:
             raise VehicleError("send_setpoint: not connected")
-        p = np.asarray(setpoint.position_m, dtype=np.float64)
-        v = np.asarray(setpoint.velocity_m_s, dtype=np.float64)
-        a = np.asarray(setpoint.acceleration_m_s2, dtype=np.float64)
-        yaw = float(setpoint.yaw_rad)
-        if not (
-            p.shape == v.shape == a.shape == (3,)
-            and np.all(np.isfinite(p))
-            and np.all(np.isfinite(v))
-            and np.all(np.isfinite(a))
-            and math.isfinite(yaw)
-        ):
-            # NaN means "ignore this field" in SET_POSITION_TARGET_LOCAL_NED: never send one.
-            raise VehicleError(f"send_setpoint: setpoint must be finite 3-vectors, got {setpoint}")
-        n, e, d = (float(x) for x in ref.ned_position(p))
-        vn, ve, vd = (float(x) for x in ref.ned_vector(v))
-        an, ae, ad = (float(x) for x in ref.ned_vector(a))
-        yaw_deg = math.degrees(yaw)
-        position = PositionNedYaw(n, e, d, yaw_deg)
-        velocity = VelocityNedYaw(vn, ve, vd, yaw_deg)
-        acceleration = AccelerationNed(an, ae, ad)
+        position, velocity, acceleration = ned_setpoint(setpoint, ref)
         try:
             if plugin is not None:
                 plugin.set_position_velocity_acceleration_ned(position, velocity, acceleration)

@@ -226,6 +226,21 @@ class TelemetryCache:
             attitude=self.history.attitude_at(time_s),
         )
 
+    def not_ready(self) -> list[str]:
+        """What the vehicle still lacks to fly: global position, home position (received, which
+        latches the local frame's reference), armable, local position telemetry."""
+        s = self.status()
+        out = []
+        if not s.global_position_ok:
+            out.append("global position")
+        if not s.home_position_ok or self.reference is None:
+            out.append("home position")
+        if not s.armable:
+            out.append("armable (pre-arm checks)")
+        if not self.has_position:
+            out.append("local position telemetry")
+        return out
+
     def said_since(self, since_s: float) -> list[str]:
         """The status texts sent at or after ``since_s``, oldest first."""
         return [text for t, text in self._status_texts if t >= since_s]
