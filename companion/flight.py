@@ -54,6 +54,7 @@ from companion.replanner import (
     PlannerError,
     PlannerWorker,
     PlanRequest,
+    PlanSource,
     handover_time,
 )
 from companion.safety import Geofence, Reaction, SafetyMonitor
@@ -139,6 +140,7 @@ class Flight:
         truth: np.ndarray | None = None,
         initial_map: WeedMap | None = None,
         spent_s: float = 0.0,
+        worker: PlanSource | None = None,
     ) -> None:
         from companion.mapper import Mapper
 
@@ -159,12 +161,14 @@ class Flight:
             self.field, config.planning.map)
         self.spent_s = spent_s
         self.mapper = Mapper(self.field, config.planning.sensor, self.map, camera.intrinsics,
-                             camera.mount)
+                             camera.mount, clock=clock)
         self.fence: Geofence = config.safety.fence(fence_polygon)
         self.safety = SafetyMonitor(config.safety, self.fence)
         self.streamer = SetpointStreamer(autopilot, rate_hz=config.setpoints.rate_hz,
-                                         fence=self.fence)
-        self.worker = PlannerWorker(config.planning, config.mission.planner)
+                                         fence=self.fence, clock=clock)
+        # ``worker`` replaces the planner's worker process (tests plan inline, in virtual time).
+        self.worker: PlanSource = worker if worker is not None else PlannerWorker(
+            config.planning, config.mission.planner)
         self.summary = FlightSummary()
         self._frames: asyncio.Queue[tuple[CameraFrame, VehiclePose | None]] = asyncio.Queue(1)
         self._survey_start = math.nan

@@ -25,6 +25,7 @@ from collections import deque
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +42,7 @@ from mission.trajectory import State, Trajectory
 __all__ = [
     "LeadEstimator",
     "PlanRequest",
+    "PlanSource",
     "PlannerError",
     "PlannerWorker",
     "handover_time",
@@ -92,6 +94,20 @@ class LeadEstimator:
         if not self._times:
             return self.initial_s
         return max(self._times) * self.factor + self.margin_s
+
+
+class PlanSource(Protocol):
+    """What the flight needs of a planner worker: :class:`PlannerWorker` (a process), or one
+    that plans inline (the flight's tests, in virtual time)."""
+
+    async def start(self, timeout_s: float = 60.0) -> None: ...
+
+    async def plan(self, request: PlanRequest, timeout_s: float) -> tuple[Plan | None, float]:
+        """The plan (``None``: nothing left to learn) and its planning time; raises
+        ``PlannerError`` on a failure or an overrun of ``timeout_s``."""
+        ...
+
+    async def close(self) -> None: ...
 
 
 # --- the worker process ---------------------------------------------------------------------
