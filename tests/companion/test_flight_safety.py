@@ -1,6 +1,11 @@
-"""Each safety reaction of the flight, triggered by the mock autopilot's fault injection while a
-real survey is flying (real MAVSDK over loopback UDP, the companion's flight as ``weedscout fly``
-runs it). Each test checks what the vehicle ends up doing and that the records are complete."""
+"""A safety reaction of the flight end to end: the mock autopilot's battery drops while a real
+survey is flying (real MAVSDK over loopback UDP, the companion's flight as ``weedscout fly`` runs
+it), and the vehicle returns home and lands, with complete records. ``run_flight`` is shared with
+``test_fault_suite``.
+
+Every other reaction (critical battery, link loss, the fence, a pilot's or PX4's own mode change,
+offboard refused, a late plan) is checked on ``companion.flight.Flight`` in virtual time, in
+``test_flight_virtual``; the mock's side of those faults in ``tests/sitl``."""
 
 from __future__ import annotations
 
@@ -16,12 +21,11 @@ from typing import Any
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil
 
 from cli.fly import sim_renderer, sitl_config
 from companion.app import fly
 from companion.records import read_events
-from mission.frames import NED, geodetic_to_ned, ned_to_geodetic
+from mission.frames import geodetic_to_ned
 from sitl.autopilot import (
     DEFAULT_HOME,
     AutopilotConfig,
@@ -119,112 +123,13 @@ def horizontal_distance_from_home_m(state: AutopilotState) -> float:
     return float((ned.north_m ** 2 + ned.east_m ** 2) ** 0.5)
 
 
+@pytest.mark.timeout(300)
 async def test_low_battery_returns_home_and_lands(tmp_path: Path) -> None:
     async def inject(mock: MockAutopilot) -> None:
         await surveying(mock)
         mock.faults.set_battery_remaining(0.20)  # below the app's 25%, above PX4's own 15%
 
-    out = await run_flight(tmp_path, inject, settle=landed)
+    out = await run_flight(tmp_path, inject, settle=landed, budget_s=40.0)
     assert out.summary.outcome.startswith("battery_low")
     assert out.summary.reaction == "return"
     assert horizontal_distance_from_home_m(out.final) < 2.0
-
-
-async def test_critical_battery_lands_where_it_is(tmp_path: Path) -> None:
-    async def inject(mock: MockAutopilot) -> None:
-        await surveying(mock, 8.0)
-        mock.faults.set_battery_remaining(0.10)  # below the app's 12%, above PX4's 7%
-
-    out = await run_flight(tmp_path, inject, settle=landed)
-    assert out.summary.outcome.startswith("battery_critical")
-    assert out.summary.reaction == "land"
-    assert any(e["type"] == "landed" for e in out.events)
-
-
-async def test_pilot_taking_control_is_never_fought(tmp_path: Path) -> None:
-    gcs_port = free_udp_port()
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
-
-    async def inject(mock: MockAutopilot) -> None:
-        await surveying(mock)
-        # The pilot (a ground station) switches to Hold: DO_SET_MODE, PX4 custom mode AUTO/LOITER.
-        await asyncio.to_thread(gcs.wait_heartbeat, timeout=5)
-        gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0,
-                                  129, 4, 3, 0, 0, 0, 0)
-
-    try:
-        out = await run_flight(tmp_path, inject, gcs_port=gcs_port)
-    finally:
-        gcs.close()
-    assert out.summary.outcome.startswith("mode_changed")
-    assert out.summary.reaction == "release"
-    # The app sent nothing after the pilot's switch: the vehicle is still holding in the air.
-    assert out.final.mode is FlightMode.HOLD and out.final.in_air and out.final.armed
-    assert any(e["type"] == "control_released" for e in out.events)
-
-
-async def test_link_loss_ends_the_survey_and_the_vehicle_comes_down(tmp_path: Path) -> None:
-    async def inject(mock: MockAutopilot) -> None:
-        await surveying(mock)
-        mock.faults.lose_link(6.0)
-
-    out = await run_flight(tmp_path, inject, settle=landed)
-    assert out.summary.outcome.startswith("link_lost")
-    assert out.summary.reaction == "return"
-    assert out.final.mode is not FlightMode.OFFBOARD
-
-
-async def test_outside_the_fence_holds(tmp_path: Path) -> None:
-    # The field starts 20 m east of home: the vehicle takes off outside the fence (margin 2 m).
-    corner = ned_to_geodetic(NED(-15.0, 20.0, 0.0), DEFAULT_HOME)
-    user = {"field": {"origin_lat_deg": corner.lat_deg, "origin_lon_deg": corner.lon_deg,
-                      "ground_alt_amsl_m": DEFAULT_HOME.alt_amsl_m},
-            "safety": {"fence_margin_m": 2.0, "fence_breach_tolerance_m": 2.0}}
-
-    async def inject(mock: MockAutopilot) -> None:
-        return None
-
-    out = await run_flight(tmp_path, inject, user=user)
-    assert out.summary.outcome.startswith("fence_breach")
-    assert out.summary.reaction == "hold"
-    assert out.final.mode is FlightMode.HOLD and out.final.in_air
-
-
-async def test_offboard_refused_returns_home(tmp_path: Path) -> None:
-    async def inject(mock: MockAutopilot) -> None:
-        mock.faults.refuse_offboard(True)
-
-    out = await run_flight(tmp_path, inject, settle=landed)
-    assert out.summary.outcome.startswith("error: VehicleError")
-    assert out.summary.reaction == "return"
-    assert horizontal_distance_from_home_m(out.final) < 2.0
-
-
-async def test_a_late_plan_is_dropped_the_vehicle_hovers_and_resumes(tmp_path: Path) -> None:
-    from unittest import mock as fault
-
-    from companion.replanner import PlannerWorker
-
-    original = PlannerWorker.plan
-    calls = 0
-
-    async def slow_second_plan(self: PlannerWorker, request: Any, timeout_s: float) -> Any:
-        nonlocal calls
-        calls += 1
-        result = await original(self, request, timeout_s)
-        if calls == 2:  # the first replan in flight arrives long after its hand-over
-            await asyncio.sleep(25.0)
-        return result
-
-    async def inject(mock: MockAutopilot) -> None:
-        return None
-
-    with fault.patch.object(PlannerWorker, "plan", slow_second_plan):
-        out = await run_flight(tmp_path, inject, user={"planner": {"horizon": 3}},
-                               settle=landed)
-    kinds = [e["type"] for e in out.events]
-    assert "plan_late" in kinds
-    late = kinds.index("plan_late")
-    assert "handover" in kinds[late:]  # a later plan took over: the survey resumed
-    assert out.summary.late_plans >= 1
-    assert out.summary.outcome == "budget spent"  # no failsafe: the vehicle hovered, in offboard

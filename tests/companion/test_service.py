@@ -29,8 +29,9 @@ from sitl.autopilot import (
     free_udp_port,
 )
 from tests.companion.conftest import free_tcp_port
+from tests.waiting import wait_until
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
 RATES = {"HEARTBEAT": 10.0, "EXTENDED_SYS_STATE": 5.0, "LOCAL_POSITION_NED": 20.0,
          "GLOBAL_POSITION_INT": 20.0}
@@ -41,14 +42,7 @@ PARAMS = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0, "RTL_RETURN_ALT": 10.0,
 
 
 def wait(predicate: Any, timeout_s: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what}: not within {timeout_s} s")
-        time.sleep(0.1)
+    return wait_until(predicate, timeout_s, what, period_s=0.1)
 
 
 class Notify:
@@ -87,7 +81,7 @@ def service_config(tmp_path: Path, port: int, **service: Any) -> Path:
     path.write_text(
         f"[field]\norigin_lat_deg = {corner.lat_deg}\norigin_lon_deg = {corner.lon_deg}\n"
         "width_m = 20.0\nheight_m = 20.0\n"
-        "[mission]\nbudget_s = 40.0\ntakeoff_altitude_m = 6.0\nend_action = \"land\"\n"
+        "[mission]\nbudget_s = 30.0\ntakeoff_altitude_m = 6.0\nend_action = \"land\"\n"
         f"[vehicle]\nurl = \"udpin://127.0.0.1:{port}\"\n"
         "[sensor]\nfit_altitudes_m = [2.0, 8.0, 16.0]\np_weed_given_weed = [0.97, 0.93, 0.7]\n"
         "p_weed_given_nonweed = [0.03, 0.05, 0.25]\nmax_altitude_m = 18.0\n"
@@ -146,7 +140,7 @@ def test_waits_for_start_then_flies_and_aborts_on_command(
         assert send_control(sock, "pause")["ok"] is False  # nothing to pause yet
         assert send_control(sock, "start")["ok"] is True
         wait(lambda: mock.state().mode is FlightMode.OFFBOARD, 60, "the survey flying")
-        time.sleep(4.0)
+        wait(lambda: speed_m_s(mock) > 0.5, 30, "moving along the survey")
         assert send_control(sock, "start")["ok"] is False  # already flying
         assert send_control(sock, "pause")["ok"] is True
         wait(lambda: speed_m_s(mock) < 0.2, 15, "hovering while paused")
@@ -182,7 +176,7 @@ def _killed_mid_survey(mock: MockAutopilot, port: int, tmp_path: Path, on_restar
         wait(lambda: mock.state().mode is FlightMode.OFFBOARD, 60, "the survey flying")
         wait(lambda: missions(tmp_path) and
              (missions(tmp_path)[0] / "map" / "checkpoint.npz").exists(), 60, "a checkpoint")
-        time.sleep(3.0)
+        wait(lambda: speed_m_s(mock) > 0.5, 30, "moving along the survey")
     finally:
         proc.send_signal(signal.SIGKILL)  # the app dies mid-survey
         proc.wait()
@@ -225,7 +219,7 @@ def test_sigkill_mid_survey_then_restart_continues_from_the_checkpoint(
     started = [e for e in read_events(continued / "events.jsonl")
                if e["type"] == "survey_started"]
     assert started and started[0]["fields"]["mission_time_s"] >= spent - 1e-6
-    assert summary["results"]["survey_time_s"] < 40.0  # only what was left of the budget
+    assert summary["results"]["survey_time_s"] < 30.0  # only what was left of the budget
 
 
 def test_sigkill_mid_survey_then_restart_returns_home(
@@ -282,7 +276,7 @@ def test_pilot_trigger_mode_starts_and_an_mqtt_command_aborts(mosquitto: Any,
                                       0, 0, 0, nan, nan, nan, nan)
             wait(lambda: mock.state().mode is FlightMode.OFFBOARD, 60,
                  "the survey started by the switch into Hold after take-off")
-            time.sleep(3.0)
+            wait(lambda: speed_m_s(mock) > 0.5, 30, "moving along the survey")
 
             async def abort() -> None:
                 async with aiomqtt.Client(host, broker_port) as client:
