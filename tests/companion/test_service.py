@@ -144,7 +144,7 @@ def test_waits_for_start_then_flies_and_aborts_on_command(
         assert send_control(sock, "start")["ok"] is False  # already flying
         assert send_control(sock, "pause")["ok"] is True
         wait(lambda: speed_m_s(mock) < 0.2, 15, "hovering while paused")
-        time.sleep(3.0)
+        time.sleep(3.0)  # paused for a while: it keeps hovering in offboard
         assert speed_m_s(mock) < 0.2 and mock.state().mode is FlightMode.OFFBOARD
         assert send_control(sock, "resume")["ok"] is True
         wait(lambda: speed_m_s(mock) > 0.5, 30, "moving again after resume")

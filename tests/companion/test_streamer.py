@@ -1,6 +1,7 @@
 """The setpoint streamer against MavsdkAutopilot and the mock on the ground: sources and their
-hand-over, the fence, stalls, send errors, and stopping. (The flight with it is in
-``test_autopilot``.)"""
+hand-over, the fence, send errors, and stopping. (The flight with it is in ``test_autopilot``;
+its schedule — rate, hand-over times, a stalled loop, a prompt stop — is checked exactly in
+virtual time in ``test_streamer_virtual``.)"""
 
 from __future__ import annotations
 
@@ -105,7 +106,6 @@ async def test_hold_then_a_scheduled_hand_over_then_hover_at_the_end(
     assert isinstance(stats, StreamerStats)
     assert stats.count == len(sent)
     assert stats.errors == 0 and stats.idle == 0 and stats.clamped == 0
-    assert stats.rate_hz == pytest.approx(50.0, rel=0.05)
 
 
 async def test_every_setpoint_goes_through_the_fence(
@@ -124,38 +124,6 @@ async def test_every_setpoint_goes_through_the_fence(
     assert streamer.last_setpoint.position_m == pytest.approx([55.0, 20.0, 30.0], abs=1e-5)
     stats = streamer.stats()
     assert stats.clamped == stats.count >= 3
-
-
-async def test_a_stalled_loop_skips_ticks_instead_of_bursting(
-    vehicle: tuple[MockAutopilot, MavsdkAutopilot],
-) -> None:
-    _, ap = vehicle
-    streamer = SetpointStreamer(ap, 20.0, fence=FENCE)
-    streamer.hold_at([10.0, 20.0, 3.0])
-    sent_s: list[float] = []
-    original = ap.send_setpoint
-
-    async def spy(setpoint: object) -> None:
-        sent_s.append(time.monotonic())
-        await original(setpoint)  # type: ignore[arg-type]
-
-    with mock.patch.object(ap, "send_setpoint", spy):
-        task = asyncio.create_task(streamer.run())
-        try:
-            await until(lambda: len(sent_s) >= 5, 2.0, "streaming")
-            time.sleep(0.33)  # the event loop is blocked: about six ticks come due meanwhile
-            stalled_at = len(sent_s)
-            await until(lambda: len(sent_s) >= stalled_at + 4, 2.0, "streaming again")
-        finally:
-            streamer.stop()
-            await task
-    stats = streamer.stats()
-    assert 5 <= stats.missed <= 7
-    gaps = np.diff(sent_s[stalled_at - 1 :])
-    assert gaps[0] > 0.3  # the stall
-    # one late send for the latest due tick, then the grid again: no burst of the missed ones
-    assert np.all(gaps[2:] > 0.03)
-    assert stats.jitter_max_ms < 50.0  # the late tick counts against the latest due deadline
 
 
 async def test_send_errors_are_counted_and_reported_and_the_stream_goes_on(
@@ -236,9 +204,7 @@ async def test_no_source_sends_nothing_and_stop_is_prompt(
     assert streamer.running
     with pytest.raises(RuntimeError, match="already running"):
         await streamer.run()
-    stopped = time.monotonic()
     streamer.stop()
-    await asyncio.wait_for(task, 1.0)
-    assert time.monotonic() - stopped < 0.05  # the sleep is cut short
+    await asyncio.wait_for(task, 1.0)  # the sleep is cut short (exactly: test_streamer_virtual)
     assert streamer.stats().count == 0
     assert not streamer.running
