@@ -79,7 +79,7 @@ class VehicleModel:
     command_latency_s: float = 0.05  # from a command to the mode change in telemetry
     command_timeout_s: float = 5.0  # the adapter's deadline for an answer
     disconnect_after_s: float = 2.0  # MAVSDK reports the system lost after this much silence
-    step_s: float = 0.02  # integration step
+    step_s: float = 0.05  # integration step
     history_s: float = 10.0  # how much pose history pose_at can interpolate in
     max_extrapolation_s: float = 0.5
 
