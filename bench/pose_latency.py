@@ -103,7 +103,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    log_subscribe(lambda level, message, file, line: level < LogLevel.WARN)
+    log_subscribe(lambda level, _message, _file, _line: level < LogLevel.WARN)
     print(f"python {platform.python_version()}, {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.2f}")
     for k in range(args.repeats):

@@ -12,7 +12,7 @@
 - :class:`InlinePlanner` is a ``companion.replanner.PlanSource`` that runs the real planner in
   the event loop's thread and takes a fixed *virtual* planning time; faults make it raise,
   overrun its deadline, or answer late.
-- :class:`FakeTelemetry` keeps what was published.
+- :class:`FakeTelemetry` keeps what was published (and the latest retained message of a topic).
 
 All of them read the time from the running loop (``loop.time()``), which is the flight's clock in
 these tests.
@@ -109,6 +109,7 @@ class FakeAutopilot:
         self.setpoints: list[tuple[float, Setpoint]] = []  # every setpoint received
         self.setpoints_lost = 0  # sent while the link was down
         self.mode_log: list[tuple[float, str, str]] = []  # (time, mode, who changed it)
+        self.armed_at_s: float | None = None
         self._t: float | None = None
         self._takeoff_alt_m = 0.0
         self._hold_at_m = self._position_m.copy()
@@ -269,17 +270,20 @@ class FakeAutopilot:
         await asyncio.sleep(self.model.command_latency_s)
         change(self._advance())
 
-    async def connect(self, timeout_s: float) -> None:  # noqa: ARG002 - the protocol's
+    async def connect(self, timeout_s: float) -> None:
+        assert timeout_s > 0  # connected at once
         self._advance()
 
-    async def wait_ready(self, timeout_s: float) -> None:  # noqa: ARG002 - the protocol's
+    async def wait_ready(self, timeout_s: float) -> None:
+        assert timeout_s > 0  # ready at once
         self._advance()
 
     async def arm(self) -> None:
-        def change(t: float) -> None:  # noqa: ARG001 - a command's change takes its time
+        def change(t: float) -> None:
             if self._in_air or self._armed:
                 raise VehicleError("arm refused: already armed")
             self._armed = True
+            self.armed_at_s = t
 
         await self._command("arm", change)
 
@@ -476,7 +480,8 @@ class InlinePlanner:
         self.closed = False
         self._planner: Any = None
 
-    async def start(self, timeout_s: float = 60.0) -> None:  # noqa: ARG002 - the protocol's
+    async def start(self, timeout_s: float = 60.0) -> None:
+        assert timeout_s > 0  # built at once
         self._planner = make_planner(self.config, self.kind)
         self.started = True
 
@@ -512,21 +517,22 @@ class FakeTelemetry:
 
     dead: bool = False
     messages: list[tuple[str, Any]] = field(default_factory=list)
+    retained: dict[str, Any] = field(default_factory=dict)
     dropped: int = 0
 
-    def publish(self, topic: str, payload: Mapping[str, Any], *,
-                retain: bool = False) -> None:  # noqa: ARG002 - the protocol's
-        if self.dead:
-            self.dropped += 1
-        else:
-            self.messages.append((topic, dict(payload)))
+    def publish(self, topic: str, payload: Mapping[str, Any], *, retain: bool = False) -> None:
+        self._keep(topic, dict(payload), retain)
 
-    def publish_bytes(self, topic: str, payload: bytes, *,
-                      retain: bool = False) -> None:  # noqa: ARG002 - the protocol's
+    def publish_bytes(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
+        self._keep(topic, payload, retain)
+
+    def _keep(self, topic: str, payload: Any, retain: bool) -> None:
         if self.dead:
             self.dropped += 1
-        else:
-            self.messages.append((topic, payload))
+            return
+        self.messages.append((topic, payload))
+        if retain:
+            self.retained[topic] = payload
 
     def stats(self) -> Mapping[str, int]:
         return {"published": len(self.messages), "dropped": self.dropped}

@@ -62,6 +62,8 @@ async def test_malformed_mavlink_traffic_on_the_link(tmp_path: Path) -> None:
                 sock.sendto(junk(), ("127.0.0.1", port))
                 await asyncio.sleep(0.01)
 
-    out = await run_flight(tmp_path, inject, settle=landed, budget_s=BUDGET_S)
+    # Landing where the survey ends, not flying home first: the junk is the point here.
+    user = {"mission": {"takeoff_altitude_m": 6.0, "end_action": "land"}}
+    out = await run_flight(tmp_path, inject, settle=landed, budget_s=BUDGET_S, user=user)
     ended_safely(out)
     assert out.final.mode is not FlightMode.OFFBOARD

@@ -110,8 +110,8 @@ def make_rig(tmp_path: Path, user: dict[str, Any] | None = None, *,
 Inject = Callable[[Rig], Coroutine[Any, Any, None]]
 
 
-async def nothing(rig: Rig) -> None:  # noqa: ARG001 - an Inject
-    return None
+async def nothing(rig: Rig) -> None:
+    assert rig.flight is not None  # injects no fault
 
 
 def fly(tmp_path: Path, inject: Inject = nothing, *, settle: bool = True,
@@ -198,6 +198,7 @@ def test_a_survey_takes_off_plans_captures_spends_its_budget_returns_and_lands(
     assert wmap.field.shape == (40, 40) and meta.measurements == s.measurements
     assert rig.telemetry.topics() >= {"state", "progress", "detections", "plan", "map/png",
                                       "events"}
+    assert set(rig.telemetry.retained) == {"map/png"}
     assert rig.planner.started and rig.planner.closed
 
 

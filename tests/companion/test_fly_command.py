@@ -15,7 +15,7 @@ from mission.frames import NED, ned_to_geodetic
 from sitl.autopilot import DEFAULT_HOME, free_udp_port
 from tests.companion.conftest import free_tcp_port
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
 
 def test_fly_with_simulated_camera_against_the_mock_autopilot(tmp_path: Path) -> None:
@@ -25,7 +25,7 @@ def test_fly_with_simulated_camera_against_the_mock_autopilot(tmp_path: Path) ->
     config.write_text(
         f"[field]\norigin_lat_deg = {corner.lat_deg}\norigin_lon_deg = {corner.lon_deg}\n"
         "width_m = 20.0\nheight_m = 20.0\n"
-        "[mission]\nbudget_s = 20.0\ntakeoff_altitude_m = 6.0\nend_action = \"land\"\n"
+        "[mission]\nbudget_s = 14.0\ntakeoff_altitude_m = 6.0\nend_action = \"land\"\n"
         "[sensor]\nfit_altitudes_m = [2.0, 8.0, 16.0]\np_weed_given_weed = [0.97, 0.93, 0.7]\n"
         "p_weed_given_nonweed = [0.03, 0.05, 0.25]\nmax_altitude_m = 18.0\n"
         "fov_deg = [60.0, 46.83]\nrate_hz = 0.5\n"

@@ -47,12 +47,13 @@ async def test_worker_plans_in_another_process_reproducibly() -> None:
 
 
 async def test_overrun_raises_and_the_worker_is_replaced() -> None:
-    slow = MissionConfig()  # the paper's full CMA-ES: far longer than the deadline below
-    worker = PlannerWorker(slow)
+    # Even the small CMA-ES takes far longer than 10 ms over the paper's field (a few hundred
+    # ms), and the replacement then answers in that time too, not in the full planner's.
+    worker = PlannerWorker(CONFIG)
     try:
         await worker.start()
         with pytest.raises(PlannerError, match="overran"):
-            await worker.plan(request(), timeout_s=0.05)
+            await worker.plan(request(), timeout_s=0.01)
         plan, _ = await worker.plan(request(), timeout_s=120.0)
         assert plan is not None
     finally:

@@ -81,7 +81,7 @@ def service_config(tmp_path: Path, port: int, **service: Any) -> Path:
     path.write_text(
         f"[field]\norigin_lat_deg = {corner.lat_deg}\norigin_lon_deg = {corner.lon_deg}\n"
         "width_m = 20.0\nheight_m = 20.0\n"
-        "[mission]\nbudget_s = 30.0\ntakeoff_altitude_m = 6.0\nend_action = \"land\"\n"
+        "[mission]\nbudget_s = 20.0\ntakeoff_altitude_m = 6.0\nend_action = \"land\"\n"
         f"[vehicle]\nurl = \"udpin://127.0.0.1:{port}\"\n"
         "[sensor]\nfit_altitudes_m = [2.0, 8.0, 16.0]\np_weed_given_weed = [0.97, 0.93, 0.7]\n"
         "p_weed_given_nonweed = [0.03, 0.05, 0.25]\nmax_altitude_m = 18.0\n"
@@ -219,7 +219,7 @@ def test_sigkill_mid_survey_then_restart_continues_from_the_checkpoint(
     started = [e for e in read_events(continued / "events.jsonl")
                if e["type"] == "survey_started"]
     assert started and started[0]["fields"]["mission_time_s"] >= spent - 1e-6
-    assert summary["results"]["survey_time_s"] < 30.0  # only what was left of the budget
+    assert summary["results"]["survey_time_s"] < 20.0  # only what was left of the budget
 
 
 def test_sigkill_mid_survey_then_restart_returns_home(
