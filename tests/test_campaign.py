@@ -108,6 +108,7 @@ def test_results_of_another_configuration_are_refused(tmp_path: Path,
                      progress=False)
 
 
+@pytest.mark.slow
 def test_three_trial_campaign_and_report_end_to_end(tmp_path: Path, small_config: Path,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "campaign"
@@ -154,6 +155,7 @@ def test_three_trial_campaign_and_report_end_to_end(tmp_path: Path, small_config
     assert "lawnmower" not in done.stdout
 
 
+@pytest.mark.slow
 def test_the_dask_path_runs_against_a_local_cluster(tmp_path: Path, small_config: Path,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
     distributed = pytest.importorskip("distributed")

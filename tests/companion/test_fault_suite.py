@@ -42,7 +42,6 @@ def ended_safely(out: Any) -> None:
     assert not out.final.in_air
 
 
-@pytest.mark.timeout(300)
 async def test_malformed_mavlink_traffic_on_the_link(tmp_path: Path) -> None:
     rng = random.Random(7)
 

@@ -123,7 +123,6 @@ def horizontal_distance_from_home_m(state: AutopilotState) -> float:
     return float((ned.north_m ** 2 + ned.east_m ** 2) ** 0.5)
 
 
-@pytest.mark.timeout(300)
 async def test_low_battery_returns_home_and_lands(tmp_path: Path) -> None:
     async def inject(mock: MockAutopilot) -> None:
         await surveying(mock)

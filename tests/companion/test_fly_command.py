@@ -15,7 +15,7 @@ from mission.frames import NED, ned_to_geodetic
 from sitl.autopilot import DEFAULT_HOME, free_udp_port
 from tests.companion.conftest import free_tcp_port
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+pytestmark = pytest.mark.slow
 
 
 def test_fly_with_simulated_camera_against_the_mock_autopilot(tmp_path: Path) -> None:

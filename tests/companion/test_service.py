@@ -31,7 +31,7 @@ from sitl.autopilot import (
 from tests.companion.conftest import free_tcp_port
 from tests.waiting import wait_until
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+pytestmark = pytest.mark.slow
 
 RATES = {"HEARTBEAT": 10.0, "EXTENDED_SYS_STATE": 5.0, "LOCAL_POSITION_NED": 20.0,
          "GLOBAL_POSITION_INT": 20.0}

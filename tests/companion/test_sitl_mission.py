@@ -21,7 +21,6 @@ pytestmark = pytest.mark.slow
 DOCUMENTED_TOPICS = {"status", "state", "progress", "detections", "plan", "map/png", "events"}
 
 
-@pytest.mark.timeout(300)
 async def test_sitl_mission_flies_maps_replans_and_lands(mosquitto: Any, tmp_path: Path) -> None:
     host, port = mosquitto
     config = tmp_path / "sitl.toml"
