@@ -22,7 +22,7 @@ from sitl.field import SimField, seeded_field
 if TYPE_CHECKING:
     import argparse
 
-    from companion.flight import FlightSummary
+    from companion.summary import FlightSummary
     from sitl.sim_camera import SimRenderer
 
 __all__ = ["SITL_DEFAULTS", "add_parser", "sim_renderer", "sitl_config"]

@@ -27,7 +27,7 @@ if TYPE_CHECKING:
         VehicleError,
         VehicleTimeout,
     )
-    from companion.flight import Flight, FlightSummary
+    from companion.flight import Flight
     from companion.interfaces import (
         Autopilot,
         Camera,
@@ -45,6 +45,7 @@ if TYPE_CHECKING:
     from companion.records import MissionRecords
     from companion.safety import Geofence, Reaction, SafetyConfig, SafetyMonitor
     from companion.service import Service
+    from companion.summary import FlightSummary
 
 _EXPORTS: dict[str, str] = {
     "Autopilot": "companion.interfaces",
@@ -60,7 +61,7 @@ _EXPORTS: dict[str, str] = {
     "Flight": "companion.flight",
     "FlightConfig": "companion.config",
     "FlightConfigError": "companion.errors",
-    "FlightSummary": "companion.flight",
+    "FlightSummary": "companion.summary",
     "FrameRenderer": "companion.interfaces",
     "Geofence": "companion.safety",
     "MavsdkAutopilot": "companion.autopilot",

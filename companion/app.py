@@ -7,16 +7,16 @@ call :func:`fly` and :func:`field_on_ground`.
 
 from __future__ import annotations
 
-from enum import IntEnum
 from typing import TYPE_CHECKING, Any
 
 from companion.autopilot import MavsdkAutopilot
 from companion.camera import open_camera
 from companion.classifier import load_classifier
-from companion.flight import Flight, FlightSummary
+from companion.flight import Flight
 from companion.mqtt import MqttTelemetry, NullTelemetry
 from companion.preflight import PX4_LIMIT_PARAMS, check_vehicle, raise_on_refusals
 from companion.records import MissionRecords
+from companion.summary import COMPLETED_OUTCOMES, ExitCode, FlightSummary, exit_code_of
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -33,28 +33,6 @@ if TYPE_CHECKING:
 __all__ = ["COMPLETED_OUTCOMES", "ExitCode", "check", "exit_code_of", "field_on_ground", "fly",
            "preflight"]
 
-
-class ExitCode(IntEnum):
-    """How a ``weedscout fly`` / ``sitl`` run ended, as its exit status (docs/operator-guide.md)."""
-
-    COMPLETED = 0      # the survey ran to its end (budget spent, or nothing left to learn)
-    FAILED = 1         # an error: the vehicle, the camera, the records, a task that raised
-    BAD_INPUT = 2      # the configuration or the command line was refused; nothing was flown
-    REFUSED = 3        # a pre-flight check refused the flight; the vehicle was not armed
-    ENDED_EARLY = 4    # the survey was ended by a safety reaction, an abort or the pilot
-
-
-#: The outcomes of a survey that ran to its end.
-COMPLETED_OUTCOMES = frozenset({"budget spent", "nothing left to learn"})
-
-
-def exit_code_of(summary: FlightSummary) -> ExitCode:
-    """The exit status a flight's summary stands for."""
-    if summary.outcome in COMPLETED_OUTCOMES:
-        return ExitCode.COMPLETED
-    if summary.outcome.startswith("error") or summary.outcome == "not started":
-        return ExitCode.FAILED
-    return ExitCode.ENDED_EARLY
 
 
 async def fly(

@@ -29,26 +29,20 @@ import dataclasses
 import logging
 import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Callable, Coroutine
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
 from companion import mqtt as topics
-from companion.config import EndAction, FlightConfig
 from companion.errors import CameraError, CompanionError, VehicleError
-from companion.interfaces import (
-    Autopilot,
-    Camera,
-    CameraFrame,
-    Classification,
-    Classifier,
-    Setpoint,
-    TelemetrySink,
-    VehiclePose,
+from companion.reactions import (
+    WORKER_CLOSE_S,
+    SurveyEnded,
+    end_reaction,
+    execute_reaction,
+    unless_aborted,
 )
-from companion.records import MissionRecords
 from companion.replanner import (
     LeadEstimator,
     PlannerError,
@@ -57,68 +51,36 @@ from companion.replanner import (
     PlanSource,
     handover_time,
 )
+from companion.reporting import progress_of, telemetry_task
 from companion.safety import Geofence, Reaction, SafetyMonitor
-from companion.streamer import SetpointStreamer
-from mission.field import Field
-from mission.frames import FieldFrame
+from companion.streamer import SetpointStreamer, setpoint_at
+from companion.summary import FlightSummary, records_status
 from mission.map import WeedMap
-from mission.planner import Plan
 from mission.trajectory import State, Trajectory, hold_trajectory
 
+if TYPE_CHECKING:
+    from companion.config import FlightConfig
+    from companion.interfaces import (
+        Autopilot,
+        Camera,
+        CameraFrame,
+        Classification,
+        Classifier,
+        TelemetrySink,
+        VehiclePose,
+    )
+    from companion.records import MissionRecords
+    from mission.field import Field
+    from mission.frames import FieldFrame
+    from mission.planner import Plan
+
 __all__ = ["Flight", "FlightSummary", "SurveyEnded"]
+
+T = TypeVar("T")
 
 log = logging.getLogger(__name__)
 
 Clock = Callable[[], float]
-
-
-class SurveyEnded(Exception):  # noqa: N818 - a signal that ends the task group, not an error
-    """Raised inside the survey's task group to end it, with why and what to do next."""
-
-    def __init__(self, reason: str, reaction: Reaction) -> None:
-        super().__init__(reason)
-        self.reason = reason
-        self.reaction = reaction
-
-
-@dataclass
-class FlightSummary:
-    """What the flight did, as the summary record and the final progress line report it."""
-
-    outcome: str = "not started"
-    reaction: str = ""
-    survey_time_s: float = 0.0
-    measurements: int = 0
-    replans: int = 0
-    late_plans: int = 0
-    planner_failures: int = 0
-    camera_failures: int = 0
-    classifier_failures: int = 0
-    frames_dropped: int = 0
-    detections: int = 0
-    entropy_start: float = 0.0
-    entropy_end: float = 0.0
-    classification_rate_end: float = 0.0
-    planning_times_s: list[float] = field(default_factory=list)
-    measurement_latencies_s: list[float] = field(default_factory=list)
-    setpoints: dict[str, Any] = field(default_factory=dict)
-    tag_recall: float | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        def stats(values: list[float]) -> dict[str, float] | None:
-            if not values:
-                return None
-            a = np.asarray(values)
-            return {"median": float(np.median(a)), "p90": float(np.percentile(a, 90)),
-                    "max": float(a.max()), "count": len(values)}
-
-        out = {k: v for k, v in self.__dict__.items()
-               if k not in ("planning_times_s", "measurement_latencies_s")}
-        out["planning_time_s"] = stats(self.planning_times_s)
-        out["measurement_latency_s"] = stats(self.measurement_latencies_s)
-        reduction = self.entropy_start - self.entropy_end
-        out["entropy_reduction"] = reduction / self.entropy_start if self.entropy_start else 0.0
-        return out
 
 
 class Flight:
@@ -202,7 +164,7 @@ class Flight:
 
     def _apply_control(self, kind: str, reason: str) -> None:
         if kind == "abort":
-            raise SurveyEnded(f"aborted: {reason}", _reaction_of(self.config.mission.end_action))
+            raise SurveyEnded(f"aborted: {reason}", end_reaction(self.config.mission.end_action))
         now = self.clock()
         if kind == "pause" and self._paused_since is None:
             last = self.streamer.last_setpoint
@@ -226,6 +188,12 @@ class Flight:
             self._resumed.set()
             self._event("resumed")
 
+    async def _start_step(self, step: Coroutine[Any, Any, T], phase: str) -> T:
+        """One step before the survey's tasks run, ended at once by an abort
+        (:func:`companion.reactions.unless_aborted`)."""
+        return await unless_aborted(step, phase, self._controls, self.autopilot,
+                                    self.config.mission.end_action, self._event)
+
     # --- the whole flight ----------------------------------------------------------------------
 
     async def run(self) -> FlightSummary:
@@ -239,15 +207,21 @@ class Flight:
         await self.worker.start()
         self.summary.entropy_start = self.summary.entropy_end = self.map.entropy()
         status = ap.status()
-        if not status.in_air:
-            if not cfg.mission.arm:
-                raise VehicleError("the vehicle is on the ground and [mission] arm = false")
-            await ap.arm()
-            self._event("armed")
-            await ap.takeoff(cfg.mission.takeoff_altitude_m, cfg.vehicle.takeoff_timeout_s)
-            self._event("took_off", altitude_m=cfg.mission.takeoff_altitude_m)
+        try:
+            if not status.in_air:
+                if not cfg.mission.arm:
+                    raise VehicleError("the vehicle is on the ground and [mission] arm = false")
+                await self._start_step(ap.arm(), "arm")
+                self._event("armed")
+                await self._start_step(ap.takeoff(cfg.mission.takeoff_altitude_m,
+                                                  cfg.vehicle.takeoff_timeout_s), "take-off")
+                self._event("took_off", altitude_m=cfg.mission.takeoff_altitude_m)
+        except SurveyEnded as ended:  # stopped while arming or taking off
+            return await self._ended_before_survey(ended)
         try:
             reason, reaction = await self._survey()
+        except SurveyEnded as ended:  # stopped before the survey's tasks began
+            return await self._ended_before_survey(ended)
         except BaseException as exc:
             reason, reaction = f"error: {type(exc).__name__}: {exc}", Reaction.RETURN
             if isinstance(exc, asyncio.CancelledError):
@@ -269,6 +243,14 @@ class Flight:
             self._finish()
         return self.summary
 
+    async def _ended_before_survey(self, ended: SurveyEnded) -> FlightSummary:
+        self.summary.outcome = ended.reason
+        try:
+            await self._make_safe(ended.reaction, ended.reason)
+        finally:
+            self._finish()
+        return self.summary
+
     # --- survey --------------------------------------------------------------------------------
 
     async def _survey(self) -> tuple[str, Reaction]:
@@ -280,11 +262,11 @@ class Flight:
         self._next_capture = self._survey_start
         self._event("survey_started", position_m=pose.position_m.tolist())
         start = State.at_rest(np.asarray(pose.position_m, dtype=np.float64))
-        plan = await self._request(start, self.spent_s)
+        plan = await self._start_step(self._request(start, self.spent_s), "first plan")
         if plan is None:
-            return "nothing left to learn", _reaction_of(self.config.mission.end_action)
-        first = _setpoint(plan.trajectory, 0.0)
-        await ap.start_offboard(self.fence.clamp(first)[0])
+            return "nothing left to learn", end_reaction(self.config.mission.end_action)
+        first = setpoint_at(plan.trajectory, 0.0)
+        await self._start_step(ap.start_offboard(self.fence.clamp(first)[0]), "offboard start")
         now = self.clock()
         self._swap(plan, now)
         self._event("offboard_started")
@@ -305,9 +287,9 @@ class Flight:
             self.summary.survey_time_s = self.clock() - self._survey_start
         if ended is not None:
             return ended.reason, ended.reaction
-        return "survey tasks ended", _reaction_of(self.config.mission.end_action)
+        return "survey tasks ended", end_reaction(self.config.mission.end_action)
 
-    def _elapsed(self, t: float | None = None) -> float:
+    def elapsed_s(self, t: float | None = None) -> float:
         """Mission time at ``t``: since the survey started, pauses excluded, plus the time a
         restarted survey had already spent."""
         t = self.clock() if t is None else t
@@ -380,13 +362,13 @@ class Flight:
             traj, started = self._current
             end = started + traj.duration_s
             t_h = handover_time(traj, started, self.clock() + lead.lead_s)
-            if self._elapsed(t_h) >= budget:
+            if self.elapsed_s(t_h) >= budget:
                 await asyncio.sleep(0.5)
                 continue
             await self._sleep_until(t_h - lead.lead_s)
             state = traj.state_at(min(t_h - started, traj.duration_s))
             try:
-                plan = await self._request(state, self._elapsed(t_h), t_h)
+                plan = await self._request(state, self.elapsed_s(t_h), t_h)
             except PlannerError as exc:
                 self.summary.planner_failures += 1
                 self._event("planner_failed", error=str(exc))
@@ -397,7 +379,7 @@ class Flight:
                 continue  # paused or resumed meanwhile: the plan starts from a stale state
             if plan is None:
                 raise SurveyEnded("nothing left to learn",
-                                  _reaction_of(self.config.mission.end_action))
+                                  end_reaction(self.config.mission.end_action))
             now = self.clock()
             from_hover = t_h >= end
             if now <= t_h:
@@ -436,7 +418,7 @@ class Flight:
                     self._frames.get_nowait()
                     self.summary.frames_dropped += 1
                 self._frames.put_nowait((frame, pose))
-            k = max(k + 1, math.floor(self._elapsed() / period) + 1)
+            k = max(k + 1, math.floor(self.elapsed_s() / period) + 1)
 
     async def _classify_loop(self) -> None:
         while True:
@@ -446,7 +428,7 @@ class Flight:
                 continue
             try:
                 classification = await asyncio.to_thread(self.classifier.classify, frame)
-            except Exception as exc:  # a plug-in may raise anything: log it and go on
+            except Exception as exc:  # noqa: BLE001 - a plug-in may raise anything: log, go on
                 self.summary.classifier_failures += 1
                 self._event("classifier_failed", error=f"{type(exc).__name__}: {exc}")
                 continue
@@ -462,7 +444,7 @@ class Flight:
 
     async def _record_measurement(self, frame: CameraFrame, pose: VehiclePose,
                                   classification: Classification, result: Any) -> None:
-        elapsed = self._elapsed(frame.time_s)
+        elapsed = self.elapsed_s(frame.time_s)
         payload = topics.detections_payload(
             time_s=self.clock(),
             measurement=self.summary.measurements,
@@ -491,51 +473,10 @@ class Flight:
             self._event("records_failed", error=str(exc))
 
     async def _telemetry_loop(self) -> None:
-        image_period = getattr(self.config.telemetry, "map_image_period_s", 5.0)
-        last_image = -math.inf
-        while True:
-            now = self.clock()
-            pose = self.autopilot.pose()
-            if pose is not None:
-                self.records.track_point(now, pose.position_m)
-            status = self.autopilot.status()
-            elapsed = self._elapsed(now)
-            self.telemetry.publish(topics.TOPIC_STATE, topics.state_payload(
-                status, pose, time_s=now, frame=self.frame))
-            self.telemetry.publish(topics.TOPIC_PROGRESS, topics.progress_payload(
-                time_s=now,
-                mission_time_s=elapsed,
-                budget_s=self.config.mission.budget_s,
-                weed_map=self.map,
-                measurements=self.summary.measurements,
-                replans=self.summary.replans,
-                initial_entropy_nats=self.summary.entropy_start,
-                late_plans=self.summary.late_plans,
-            ))
-            if self.on_progress is not None:
-                self.on_progress(self._progress())
-            if now - last_image >= image_period:
-                last_image = now
-                png = await asyncio.to_thread(topics.map_png, self.map, frame=self.frame,
-                                              time_s=now)
-                self.telemetry.publish_bytes(topics.TOPIC_MAP_PNG, png, retain=True)
-            await asyncio.sleep(0.5)
+        await telemetry_task(self)
 
     def _progress(self) -> dict[str, Any]:
-        elapsed = self._elapsed()
-        status = self.autopilot.status()
-        stats = self.streamer.stats()
-        return {
-            "mission_time_s": elapsed,
-            "time_left_s": max(self.config.mission.budget_s - elapsed, 0.0),
-            "entropy": self.summary.entropy_end,
-            "classification_rate": self.summary.classification_rate_end,
-            "measurements": self.summary.measurements,
-            "replans": self.summary.replans,
-            "detections": self.summary.detections,
-            "flight_mode": status.flight_mode,
-            "setpoint_rate_hz": stats.rate_hz,
-        }
+        return progress_of(self)
 
     async def _watchdog(self) -> None:
         budget = self.config.mission.budget_s
@@ -543,8 +484,8 @@ class Flight:
             while not self._controls.empty():
                 self._apply_control(*self._controls.get_nowait())
             now = self.clock()
-            if self._elapsed(now) >= budget:
-                raise SurveyEnded("budget spent", _reaction_of(self.config.mission.end_action))
+            if self.elapsed_s(now) >= budget:
+                raise SurveyEnded("budget spent", end_reaction(self.config.mission.end_action))
             event = self.safety.assess(self.autopilot.status(), self.autopilot.pose(), now)
             if event is not None:
                 raise SurveyEnded(f"{event.condition.value}: {event.message}", event.reaction)
@@ -553,33 +494,21 @@ class Flight:
     # --- ending ----------------------------------------------------------------------------
 
     async def _make_safe(self, reaction: Reaction, reason: str) -> None:
-        """Tell the vehicle what to do next, then stop offboard (or release control)."""
-        ap = self.autopilot
+        """Tell the vehicle what to do next first; only then stop the planner (with a deadline)
+        and wait for the landing (``companion.reactions``)."""
         self._event("survey_ended", reason=reason, reaction=reaction.value)
         self.summary.reaction = reaction.value
         self.streamer.stop()
         self.summary.setpoints = dataclasses.asdict(self.streamer.stats())
+        await execute_reaction(self.autopilot, reaction, self._event,
+                               land_timeout_s=self.config.vehicle.land_timeout_s,
+                               before_landing=self._close_worker)
+
+    async def _close_worker(self) -> None:
+        """End the planner worker, never waiting longer than ``WORKER_CLOSE_S``."""
         with contextlib.suppress(Exception):
-            await self.worker.close()
-        if reaction is Reaction.RELEASE:
-            self._event("control_released")
-            return
-        actions = {Reaction.HOLD: ap.hold, Reaction.RETURN: ap.return_to_launch,
-                   Reaction.LAND: ap.land}
-        try:
-            await actions[reaction]()
-        except VehicleError as exc:
-            self._event("reaction_failed", reaction=reaction.value, error=str(exc))
-            if reaction is not Reaction.LAND:
-                with contextlib.suppress(VehicleError):
-                    await ap.land()
-                    self._event("landing_instead")
-        if reaction in (Reaction.RETURN, Reaction.LAND):
-            try:
-                await ap.wait_landed(self.config.vehicle.land_timeout_s)
-                self._event("landed")
-            except VehicleError as exc:
-                self._event("landing_not_confirmed", error=str(exc))
+            async with asyncio.timeout(WORKER_CLOSE_S):
+                await self.worker.close()
 
     def _finish(self) -> FlightSummary:
         s = self.summary
@@ -588,9 +517,11 @@ class Flight:
         if self.truth is not None and self.truth.any():
             s.tag_recall = float((self.map.weeds() & self.truth).sum() / self.truth.sum())
         self._event("flight_finished", outcome=s.outcome)
+        status = records_status(s.outcome)
         try:
             self.records.finish(self.map, mission_time_s=s.survey_time_s,
-                                measurements=s.measurements, results=s.as_dict())
+                                measurements=s.measurements, results=s.as_dict(),
+                                status=status, reason=None if status == "completed" else s.outcome)
         except CompanionError as exc:
             log.error("records incomplete: %s", exc)
         return s
@@ -598,7 +529,7 @@ class Flight:
     def _event(self, kind: str, **fields: Any) -> None:
         now = self.clock()
         if math.isfinite(self._survey_start):
-            fields = {"mission_time_s": self._elapsed(now), **fields}
+            fields = {"mission_time_s": self.elapsed_s(now), **fields}
         log.info("%s %s", kind, fields if fields else "")
         try:
             entry = self.records.event(kind, time_s=now, fields=fields)
@@ -606,12 +537,4 @@ class Flight:
             entry = topics.event_payload(kind, time_s=now, fields=fields)
         self.telemetry.publish(topics.TOPIC_EVENTS, entry)
 
-
-def _reaction_of(action: EndAction) -> Reaction:
-    return Reaction.LAND if action is EndAction.LAND else Reaction.RETURN
-
-
-def _setpoint(traj: Trajectory, t: float) -> Setpoint:
-    s = traj.state_at(t)
-    return Setpoint(s.position, s.velocity, s.acceleration, 0.0)
 

@@ -26,14 +26,13 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import ClassifierError
-from companion.interfaces import CameraFrame, Classification, VehiclePose
 from mission.camera import (
     CameraIntrinsics,
     CameraMount,
@@ -42,8 +41,13 @@ from mission.camera import (
     project_ground_to_pixels,
 )
 from mission.field import CellWindow, Field
-from mission.map import WeedMap
-from mission.sensor import SensorModel
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from companion.interfaces import CameraFrame, Classification, VehiclePose
+    from mission.map import WeedMap
+    from mission.sensor import SensorModel
 
 __all__ = [
     "GroundDetection",

@@ -25,19 +25,22 @@ from collections import deque
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
 from companion.errors import CompanionError
-from mission.config import MissionConfig
 from mission.experiment import PlannerKind, make_planner
-from mission.field import Field
 from mission.map import WeedMap
-from mission.planner import Plan
-from mission.simulation import Planner
-from mission.trajectory import State, Trajectory
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from mission.config import MissionConfig
+    from mission.field import Field
+    from mission.planner import Plan
+    from mission.simulation import Planner
+    from mission.trajectory import State, Trajectory
 
 __all__ = [
     "LeadEstimator",

@@ -30,8 +30,8 @@ import asyncio
 import logging
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -41,7 +41,16 @@ from companion.interfaces import Autopilot, Setpoint
 from companion.safety import Geofence
 from mission.trajectory import Trajectory
 
-__all__ = ["MAX_RATE_HZ", "MIN_RATE_HZ", "SetpointStreamer", "StreamerStats"]
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+__all__ = [
+    "MAX_RATE_HZ",
+    "MIN_RATE_HZ",
+    "SetpointStreamer",
+    "StreamerStats",
+    "setpoint_at",
+]
 
 log = logging.getLogger(__name__)
 
@@ -311,7 +320,7 @@ class SetpointStreamer:
             await self.autopilot.send_setpoint(setpoint)
         except asyncio.CancelledError:
             raise
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - any send error is reported, the stream ends
             self._report(exc)
             return
         self._record(sent_s, sent_s - scheduled_s)
@@ -377,3 +386,9 @@ class SetpointStreamer:
 def _set_if_pending(future: asyncio.Future[None]) -> None:
     if not future.done():
         future.set_result(None)
+
+
+def setpoint_at(traj: Trajectory, t: float) -> Setpoint:
+    """The setpoint of ``traj`` at ``t`` s: position, velocity and acceleration feed-forward."""
+    s = traj.state_at(t)
+    return Setpoint(s.position, s.velocity, s.acceleration, 0.0)

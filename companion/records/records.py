@@ -312,12 +312,16 @@ class MissionRecords:
         mission_time_s: float,
         measurements: int,
         results: Mapping[str, Any] | None = None,
+        status: str = "completed",
+        reason: str | None = None,
     ) -> Path:
-        """The end of a mission: ``map/final.npz``, ``map/final.png``, ``targets.geojson`` and a
-        ``completed`` ``summary.json``. Every file is attempted; if any failed, ``RecordsError``
-        names them after the summary (with the error count) has been written where possible."""
+        """The end of a mission: ``map/final.npz``, ``map/final.png``, ``targets.geojson`` and
+        ``summary.json`` with ``status`` (``completed`` only for a survey that ran to its end;
+        ``ended_early`` or ``failed`` with the ``reason``). Every file is attempted; if any
+        failed, ``RecordsError`` names them after the summary (with the error count) has been
+        written where possible."""
         return self._end(
-            "completed", None, weed_map, mission_time_s, measurements, results, final=True
+            status, reason, weed_map, mission_time_s, measurements, results, final=True
         )
 
     def abort(

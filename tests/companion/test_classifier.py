@@ -304,7 +304,7 @@ class _Misbehaving:
     def __init__(self, answer: Any) -> None:
         self.answer = answer
 
-    def classify(self, frame: CameraFrame) -> Any:  # noqa: ARG002 - the protocol's signature
+    def classify(self, frame: CameraFrame) -> Any:
         if isinstance(self.answer, Exception):
             raise self.answer
         return self.answer

@@ -25,6 +25,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from cli.fly import sim_renderer, sitl_config
 from companion.app import fly
 from companion.records import read_events
+from companion.summary import records_status
 from mission.frames import geodetic_to_ned
 from sitl.autopilot import (
     DEFAULT_HOME,
@@ -108,7 +109,8 @@ async def run_flight(
         if settle is not None:
             final = await wait_for(mock, settle, 90.0, "the vehicle's final state")
     summary_file = json.loads((records / "summary.json").read_text())
-    assert summary_file["status"] == "completed", summary_file
+    # a safety reaction ends the survey early, and the records say so
+    assert summary_file["status"] == records_status(summary.outcome), summary_file
     events = read_events(records / "events.jsonl")
     assert events[-1]["type"] == "flight_finished"
     return Outcome(summary, records, final, events)

@@ -20,8 +20,9 @@ import pytest
 
 from companion.config import FlightConfig, flight_config_from_dict, merge_tables
 from companion.errors import RecordsError
-from companion.flight import Flight, FlightSummary
+from companion.flight import Flight
 from companion.records import MissionRecords, load_checkpoint, read_events
+from companion.summary import COMPLETED_OUTCOMES, FlightSummary, records_status
 from tests.companion.fakes import (
     FakeAutopilot,
     FakeCamera,
@@ -134,7 +135,12 @@ def fly(tmp_path: Path, inject: Inject = nothing, *, settle: bool = True,
     rig = run_virtual(main())
     rig.events = read_events(rig.records.path / "events.jsonl")
     summary = json.loads((rig.records.path / "summary.json").read_text())
-    assert summary["status"] == "completed", summary
+    # the records tell the truth: completed only for a survey that ran to its end
+    outcome = summary["results"]["outcome"]
+    assert summary["status"] == records_status(outcome), summary
+    assert (summary["status"] == "completed") == (outcome in COMPLETED_OUTCOMES)
+    if summary["status"] != "completed":
+        assert summary["reason"] == outcome
     assert rig.events[-1]["type"] == "flight_finished"
     rig.results = summary["results"]
     return rig
@@ -443,3 +449,42 @@ def test_pause_hovers_and_stops_the_budget_clock_until_resume(tmp_path: Path) ->
     # The budget clock stood still while paused: the survey lasted the budget plus the pause.
     assert s.survey_time_s == pytest.approx(BUDGET_S + (resumed - paused), abs=0.2)
     assert s.late_plans == 0
+
+
+# --- a stop request acts within a second in every phase ----------------------------------------
+
+
+def _phase_reached(rig: Rig, phase: str) -> bool:
+    ap = rig.autopilot
+    names = ap.command_names()
+    if phase == "arm":
+        return "arm" in names and not ap.in_air
+    if phase == "take-off":
+        return ap.in_air and ap.mode != "OFFBOARD" and "start_offboard" not in names
+    if phase == "survey":
+        return ap.mode == "OFFBOARD"
+    raise AssertionError(phase)
+
+
+@pytest.mark.parametrize(("phase", "reaction"), [("arm", ("land", "release")),
+                                                 ("take-off", ("return",)),
+                                                 ("survey", ("return",))])
+def test_an_abort_acts_within_a_second_in_every_phase(tmp_path: Path, phase: str,
+                                                      reaction: tuple[str, ...]) -> None:
+    asked: dict[str, float] = {}
+
+    async def inject(rig: Rig) -> None:
+        await await_until(lambda: _phase_reached(rig, phase), 120.0, f"the {phase} phase")
+        asked["at"] = asyncio.get_running_loop().time()
+        rig.flight.abort("stop test")
+
+    rig = fly(tmp_path, inject)
+    s = rig.summary
+    assert s is not None and s.outcome.startswith("aborted: stop test"), s
+    assert s.reaction in reaction
+    after = [c for c in rig.autopilot.commands if c.time_s >= asked["at"]]
+    if s.reaction != "release":
+        first = after[0]
+        assert first.name in ("return_to_launch", "land", "hold"), after
+        assert first.time_s - asked["at"] < 1.0, (first, asked)
+    assert "arm" not in [c.name for c in after]  # it never arms again by itself

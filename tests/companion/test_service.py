@@ -157,8 +157,9 @@ def test_waits_for_start_then_flies_and_aborts_on_command(
         notify.close()
     (directory,) = missions(tmp_path)
     summary = json.loads((directory / "summary.json").read_text())
-    assert summary["status"] == "completed"
+    assert summary["status"] == "ended_early"  # an abort is not a completed survey
     assert summary["results"]["outcome"] == "aborted: test"
+    assert summary["reason"] == "aborted: test"
     kinds = [e["type"] for e in read_events(directory / "events.jsonl")]
     assert kinds.index("paused") < kinds.index("resumed")
     assert proc.returncode == 0

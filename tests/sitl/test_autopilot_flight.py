@@ -123,7 +123,7 @@ async def test_arm_take_off_follow_offboard_setpoints_land_and_disarm(drone: Dro
         "track 2 m/s east",
     )
     for _ in range(10):  # it keeps tracking, not just passes through
-        v = await wait_for(tel.velocity_ned, lambda v: True, 1.0, "velocity sample", 0.1)
+        v = await wait_for(tel.velocity_ned, lambda _v: True, 1.0, "velocity sample", 0.1)
         assert abs(v.east_m_s - 2.0) < VELOCITY_TOLERANCE_M_S
     # moving east with the nose east: pitched forward, nearly level in roll
     assert abs(ap.state().vehicle.roll_rad) < math.radians(3.0)

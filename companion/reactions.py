@@ -1,0 +1,146 @@
+"""Carrying out a safety reaction: tell the vehicle first, confirm from telemetry, never wait on
+anything else before the vehicle has its next state.
+
+The order (``execute_reaction``): the command to hold, return or land is sent first; if its
+acknowledgement is lost or it reports a failure, telemetry decides: the vehicle seen in the
+commanded mode within ``CONFIRM_S`` means the command took (PX4 acted and only the ACK was
+lost), and the reaction is never downgraded while telemetry shows it working. Only a command
+that did not take is followed by a landing where the vehicle is. Then the planner worker is
+ended (``before_landing``, with its own deadline), and only then does the flight wait for the
+landing. RELEASE sends nothing: someone else has control.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from typing import TYPE_CHECKING, Any, TypeVar
+
+from companion.config import EndAction
+from companion.errors import VehicleError
+from companion.safety import Reaction
+
+if TYPE_CHECKING:
+    from collections.abc import Awaitable, Callable, Coroutine
+
+    from companion.interfaces import Autopilot
+
+__all__ = ["CONFIRM_S", "MODE_OF", "WORKER_CLOSE_S", "SurveyEnded", "end_reaction",
+           "execute_reaction", "unless_aborted"]
+
+T = TypeVar("T")
+
+#: How long telemetry may take to show the commanded mode when the command's answer was lost.
+CONFIRM_S = 2.0
+#: The planner worker is given this long to end once the vehicle has its next state.
+WORKER_CLOSE_S = 2.0
+#: The flight mode (as MAVSDK names it) that shows each reaction working.
+MODE_OF = {Reaction.HOLD: "HOLD", Reaction.RETURN: "RETURN_TO_LAUNCH", Reaction.LAND: "LAND"}
+
+
+class SurveyEnded(Exception):  # noqa: N818 - a signal that ends the task group, not an error
+    """Raised inside the survey's task group to end it, with why and what to do next."""
+
+    def __init__(self, reason: str, reaction: Reaction) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.reaction = reaction
+
+
+def end_reaction(action: EndAction) -> Reaction:
+    """The reaction of a survey that ran to its end: ``[mission] end_action``."""
+    return Reaction.LAND if action is EndAction.LAND else Reaction.RETURN
+
+
+async def _seen_in(autopilot: Autopilot, mode: str, within_s: float) -> bool:
+    deadline = time.monotonic() + within_s
+    while True:
+        if autopilot.status().flight_mode == mode:
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        await asyncio.sleep(0.05)
+
+
+async def execute_reaction(
+    autopilot: Autopilot,
+    reaction: Reaction,
+    event: Callable[..., Any],
+    *,
+    land_timeout_s: float,
+    before_landing: Callable[[], Awaitable[None]] | None = None,
+) -> None:
+    """Carry out ``reaction`` (see the module docstring); ``event(kind, **fields)`` records
+    each step."""
+    if reaction is Reaction.RELEASE:
+        event("control_released")
+        if before_landing is not None:
+            await before_landing()
+        return
+    actions = {Reaction.HOLD: autopilot.hold, Reaction.RETURN: autopilot.return_to_launch,
+               Reaction.LAND: autopilot.land}
+    try:
+        await actions[reaction]()
+    except VehicleError as exc:
+        if await _seen_in(autopilot, MODE_OF[reaction], CONFIRM_S):
+            event("reaction_confirmed", reaction=reaction.value, by="telemetry",
+                  error=str(exc))
+        else:
+            event("reaction_failed", reaction=reaction.value, error=str(exc))
+            if reaction is not Reaction.LAND:
+                try:
+                    await autopilot.land()
+                    event("landing_instead")
+                except VehicleError as land_exc:
+                    if await _seen_in(autopilot, "LAND", CONFIRM_S):
+                        event("landing_instead", by="telemetry")
+                    else:
+                        event("reaction_failed", reaction="land", error=str(land_exc))
+    if before_landing is not None:
+        await before_landing()
+    if reaction in (Reaction.RETURN, Reaction.LAND):
+        try:
+            await autopilot.wait_landed(land_timeout_s)
+            event("landed")
+        except VehicleError as exc:
+            event("landing_not_confirmed", error=str(exc))
+
+
+async def unless_aborted(
+    step: Coroutine[Any, Any, T],
+    phase: str,
+    controls: asyncio.Queue[tuple[str, str]],
+    autopilot: Autopilot,
+    end_action: EndAction,
+    event: Callable[..., Any],
+) -> T:
+    """Run one step before the survey's tasks (arm, take-off, first plan, offboard start) while
+    watching ``controls``: an abort cancels the step at once and raises ``SurveyEnded`` with the
+    reaction (the end action in the air, land an armed vehicle on the ground, else release).
+    Pause and resume are put back for the survey."""
+    task = asyncio.ensure_future(step)
+    held: list[tuple[str, str]] = []
+    try:
+        while True:
+            getter = asyncio.ensure_future(controls.get())
+            done, _ = await asyncio.wait({task, getter}, return_when=asyncio.FIRST_COMPLETED)
+            if getter in done:
+                kind, reason = getter.result()
+                if kind == "abort":
+                    task.cancel()
+                    with contextlib.suppress(asyncio.CancelledError, Exception):
+                        await task
+                    status = autopilot.status()
+                    reaction = (end_reaction(end_action) if status.in_air
+                                else Reaction.LAND if status.armed else Reaction.RELEASE)
+                    event("aborted_before_survey", phase=phase, reason=reason)
+                    raise SurveyEnded(f"aborted: {reason} (during {phase})", reaction)
+                held.append((kind, reason))
+            else:
+                getter.cancel()
+            if task in done:
+                return task.result()
+    finally:
+        for control in held:
+            controls.put_nowait(control)
