@@ -20,7 +20,11 @@ from companion.interfaces import Setpoint
 from mission.field import Field
 from mission.validate import finite_number
 
-__all__ = ["DEFAULT_FIELD_POLYGON_XY_M", "FENCE_TOLERANCE_M", "Geofence"]
+__all__ = ["DEFAULT_FIELD_POLYGON_XY_M", "FENCE_TOLERANCE_M", "NEAR_BAND_M", "Geofence"]
+
+#: A setpoint clamped sideways this close to the floor or the ceiling loses its motion through
+#: that boundary too (the next setpoint would otherwise cross it).
+NEAR_BAND_M = 0.01
 
 FloatArray = NDArray[np.float64]
 
@@ -229,6 +233,12 @@ class Geofence:
             z, vertical = self.max_altitude_m, 1
         elif z < self.min_altitude_m - FENCE_TOLERANCE_M:
             z, vertical = self.min_altitude_m, -1
+        elif normal is not None:
+            # clamped sideways at the floor or the ceiling: no motion through it either
+            if z <= self.min_altitude_m + NEAR_BAND_M:
+                vertical = -1
+            elif z >= self.max_altitude_m - NEAR_BAND_M:
+                vertical = 1
         if normal is None and vertical == 0:
             return setpoint, False
         velocity = np.array(setpoint.velocity_m_s, dtype=np.float64)
