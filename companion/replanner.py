@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from companion.errors import CompanionError
+from companion.orphans import die_with_parent
 from mission.experiment import PlannerKind, make_planner
 from mission.map import WeedMap
 
@@ -120,6 +121,7 @@ _WORKER: tuple[Planner, Field, MissionConfig] | None = None
 
 def _init_worker(config: MissionConfig, kind: str) -> None:
     global _WORKER  # noqa: PLW0603 - one planner per worker process, built once
+    die_with_parent()
     _WORKER = (make_planner(config, kind), config.field, config)
 
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any, Protocol
 
+from companion.orphans import die_with_parent
 from companion.records import atomic_write
 from evaluation.errors import EvaluationError
 from evaluation.simulate import trial_record
@@ -297,10 +298,10 @@ class InlineBackend:
 
 
 def _mp_context() -> Any:
-    """``forkserver`` where there is one: forking a process that runs threads (a progress bar,
-    a test's cluster) is unsafe; ``spawn`` elsewhere."""
-    methods = multiprocessing.get_all_start_methods()
-    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+    """``spawn``: forking a process that runs threads (a progress bar, a test's cluster) is
+    unsafe, and a forkserver outlives a killed driver together with its workers; spawned
+    workers are the driver's own children and end with it (``die_with_parent``)."""
+    return multiprocessing.get_context("spawn")
 
 
 @dataclass(frozen=True)
@@ -315,7 +316,8 @@ class ProcessBackend:
 
     def run(self, runner: Runner, jobs: Sequence[TrialJob]) -> Iterator[Outcome]:
         queue = list(reversed(jobs))
-        pool = ProcessPoolExecutor(self.workers, mp_context=_mp_context())
+        pool = ProcessPoolExecutor(self.workers, mp_context=_mp_context(),
+                                   initializer=die_with_parent)
         try:
             running: dict[Future[dict[str, Any]], TrialJob] = {}
             while queue or running:

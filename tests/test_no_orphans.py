@@ -1,0 +1,90 @@
+"""No orphans: killing ``weedscout sitl`` or ``weedscout bench`` with SIGKILL leaves none of their
+worker processes running (``companion.orphans``)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
+
+
+def _children(pid: int) -> set[int]:
+    """Every descendant of ``pid`` (from /proc)."""
+    parents: dict[int, int] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        parents[int(entry.name)] = int(fields[1])
+    found: set[int] = set()
+    frontier = {pid}
+    while frontier:
+        frontier = {c for c, p in parents.items() if p in frontier} - found
+        found |= frontier
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _python_workers(pid: int) -> set[int]:
+    out = set()
+    for child in _children(pid):
+        try:
+            cmd = Path(f"/proc/{child}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"multiprocessing" in cmd:
+            out.add(child)
+    return out
+
+
+def _kill_and_check(argv: list[str], cwd: Path) -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "cli", *argv], cwd=cwd,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "PYTHONPATH": str(Path.cwd())})
+    try:
+        deadline = time.monotonic() + 120.0
+        workers: set[int] = set()
+        while not workers and time.monotonic() < deadline:
+            assert proc.poll() is None, "the command ended before its workers started"
+            workers = _python_workers(proc.pid)
+            time.sleep(0.2)
+        assert workers, "no worker process was started"
+        time.sleep(1.0)  # the workers are running, not starting
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 10.0
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        left = [w for w in workers if _alive(w)]
+        assert not left, f"worker processes {left} outlived their killed parent"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_the_planner_worker_dies_with_a_killed_sitl(tmp_path: Path) -> None:
+    _kill_and_check(["sitl", "--budget-s", "60", "--quiet", "--out", str(tmp_path / "r")],
+                    tmp_path)
+
+
+def test_campaign_workers_die_with_a_killed_bench(tmp_path: Path) -> None:
+    _kill_and_check(["bench", "--trials", "4", "--workers", "2", "--planners", "ipp",
+                     "--quiet", "--out", str(tmp_path / "c")], tmp_path)
