@@ -24,6 +24,7 @@ from unittest import mock
 
 import pytest
 
+# imported before anything is patched, so that no module binds a patched name for good
 from cli.main import main
 from companion.config import flight_config_from_dict
 from companion.errors import FlightConfigError
@@ -178,7 +179,6 @@ def test_bad_command_lines_end_with_one_line_and_a_non_zero_exit(tmp_path: Path)
     lines = _command_lines(config, random.Random("command-lines"))
     assert len(lines) >= 600
     patches = [
-        mock.patch("mission.experiment.run_trial", _no_work),
         mock.patch("cli.simulate.run_trial", _no_work),
         mock.patch("companion.app.fly", _no_work),
         mock.patch("companion.service.Service.run", _no_work),

@@ -184,7 +184,7 @@ def test_the_dask_path_runs_against_a_local_cluster(tmp_path: Path, small_config
         (["--trials", "0"], "argument --trials: must be >= 1, got 0"),
         (["--workers", "0"], "argument --workers: must be >= 1"),
         (["--seed", "-1"], "argument --seed: must be >= 0"),
-        (["--budget-s", "0"], "must be > 0"),
+        (["--budget-s", "0"], "must be a finite number > 0"),
     ],
 )
 def test_bad_options_get_a_clear_error(argv: list[str], message: str,

@@ -56,8 +56,8 @@ def test_simulate_lawnmower_on_a_rectangular_field(tmp_path: Path) -> None:
         (["--planner", "astar"], "invalid choice: 'astar'"),
         (["--objective", "speed"], "invalid choice: 'speed'"),
         (["--field-m", "50y50"], "expected W or WxH"),
-        (["--budget-s", "-5"], "must be > 0"),
-        (["--seed", "x"], "invalid int value"),
+        (["--budget-s", "-5"], "must be a finite number > 0"),
+        (["--seed", "x"], "expected a non-negative integer seed"),
     ],
 )
 def test_bad_options_get_a_clear_error(argv: list[str], message: str,

@@ -21,7 +21,8 @@ pytestmark = pytest.mark.timeout(120)
 #: The field of docs/example-flight.toml is near Bonn; the vehicle of the report that found the
 #: problem was 375 km away from it (117.5 km east, 357.1 km south).
 BONN = Geodetic(50.62110, 6.98950, 60.0)
-FAR_AWAY = ned_to_geodetic(NED(-357_075.2, 117_463.8, 0.0), BONN)
+_FAR = ned_to_geodetic(NED(-357_075.2, 117_463.8, 0.0), BONN)
+FAR_AWAY = Geodetic(_FAR.lat_deg, _FAR.lon_deg, 180.0)  # on the ground there, not 11 km up
 PX4_DEFAULTS = {"MPC_XY_VEL_MAX": 12.0, "MPC_ACC_HOR_MAX": 5.0, "MPC_Z_VEL_MAX_UP": 3.0,
                 "MPC_Z_VEL_MAX_DN": 1.5}
 

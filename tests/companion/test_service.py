@@ -74,14 +74,14 @@ def vehicle() -> Iterator[tuple[MockAutopilot, int]]:
         yield m, port
 
 
-def service_config(tmp_path: Path, port: int, **service: Any) -> Path:
+def service_config(tmp_path: Path, port: int, budget_s: float = 20.0, **service: Any) -> Path:
     corner = ned_to_geodetic(NED(-10.0, -10.0, 0.0), DEFAULT_HOME)
     table = "\n".join(f"{k} = {json.dumps(v)}" for k, v in service.items())
     path = tmp_path / "weedscout.toml"
     path.write_text(
         f"[field]\norigin_lat_deg = {corner.lat_deg}\norigin_lon_deg = {corner.lon_deg}\n"
         "width_m = 20.0\nheight_m = 20.0\n"
-        "[mission]\nbudget_s = 20.0\ntakeoff_altitude_m = 6.0\nend_action = \"land\"\n"
+        f"[mission]\nbudget_s = {budget_s}\ntakeoff_altitude_m = 6.0\nend_action = \"land\"\n"
         f"[vehicle]\nurl = \"udpin://127.0.0.1:{port}\"\n"
         "[sensor]\nfit_altitudes_m = [2.0, 8.0, 16.0]\np_weed_given_weed = [0.97, 0.93, 0.7]\n"
         "p_weed_given_nonweed = [0.03, 0.05, 0.25]\nmax_altitude_m = 18.0\n"
@@ -130,7 +130,8 @@ def test_waits_for_start_then_flies_and_aborts_on_command(
     mock, port = vehicle
     notify = Notify(tmp_path / "notify.sock")
     sock = tmp_path / "control.sock"
-    proc = serve(service_config(tmp_path, port), notify, tmp_path / "serve.log")
+    # the survey must outlast the pause, the resume and the abort on a busy machine
+    proc = serve(service_config(tmp_path, port, budget_s=60.0), notify, tmp_path / "serve.log")
     try:
         wait(lambda: "READY=1" in notify.poll(), 60, "READY=1")
         wait(lambda: "WATCHDOG=1" in notify.poll(), 5, "a watchdog ping")
@@ -139,7 +140,7 @@ def test_waits_for_start_then_flies_and_aborts_on_command(
         assert not mock.state().armed
         assert send_control(sock, "pause")["ok"] is False  # nothing to pause yet
         assert send_control(sock, "start")["ok"] is True
-        wait(lambda: mock.state().mode is FlightMode.OFFBOARD, 60, "the survey flying")
+        wait(lambda: mock.state().mode is FlightMode.OFFBOARD, 120, "the survey flying")
         wait(lambda: speed_m_s(mock) > 0.5, 30, "moving along the survey")
         assert send_control(sock, "start")["ok"] is False  # already flying
         assert send_control(sock, "pause")["ok"] is True
@@ -174,7 +175,7 @@ def _killed_mid_survey(mock: MockAutopilot, port: int, tmp_path: Path, on_restar
     try:
         wait(lambda: "READY=1" in notify.poll(), 60, "READY=1")
         send_control(tmp_path / "control.sock", "start")
-        wait(lambda: mock.state().mode is FlightMode.OFFBOARD, 60, "the survey flying")
+        wait(lambda: mock.state().mode is FlightMode.OFFBOARD, 120, "the survey flying")
         wait(lambda: missions(tmp_path) and
              (missions(tmp_path)[0] / "map" / "checkpoint.npz").exists(), 60, "a checkpoint")
         wait(lambda: speed_m_s(mock) > 0.5, 30, "moving along the survey")
