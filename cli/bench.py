@@ -96,6 +96,8 @@ def _list() -> int:
     width = max(len(n) for n in VARIANTS)
     for v in VARIANTS.values():
         note = "" if v.name in installed else "  (planner not installed)"
+        if not v.default:
+            note += "  (only when named)"
         print(f"  {v.name:<{width}}  {v.description}{note}")
     return 0
 

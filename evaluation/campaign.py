@@ -31,6 +31,7 @@ from evaluation.errors import EvaluationError
 from evaluation.simulate import trial_record
 from mission.config import MissionConfig, config_to_dict
 from mission.experiment import PlannerKind, make_planner, run_trial
+from mission.lawnmower import LawnmowerStart
 from mission.objectives import Objective
 from mission.planner import Optimizer
 
@@ -49,6 +50,7 @@ __all__ = [
     "TrialJob",
     "Variant",
     "available_variants",
+    "default_variants",
     "parse_variants",
     "pending_jobs",
     "run_campaign",
@@ -75,6 +77,9 @@ class Variant:
 
     ``objective`` and ``optimizer`` set the informative planner's global viewpoint objective and
     CMA-ES variant; ``None`` leaves the configuration's own (planners that have neither).
+    ``settings`` are further ``(table, key, value)`` settings of the mission configuration (a
+    lawnmower's lanes, RIG-tree's time allowance). A variant that is not ``default`` runs only
+    when named (``--planners``): it is long, or a side comparison.
     """
 
     name: str
@@ -82,6 +87,8 @@ class Variant:
     objective: Objective | None
     optimizer: Optimizer | None
     description: str
+    settings: tuple[tuple[str, str, object], ...] = ()
+    default: bool = True
 
 
 VARIANTS: dict[str, Variant] = {
@@ -97,9 +104,19 @@ VARIANTS: dict[str, Variant] = {
                 "classification objective, no CMA-ES"),
         Variant("ipp-classification-local", "ipp", Objective.CLASSIFICATION, Optimizer.LOCAL,
                 "classification objective, local CMA-ES"),
-        Variant("lawnmower", "lawnmower", None, None, "best lawnmower coverage"),
+        Variant("lawnmower", "lawnmower", None, None,
+                "best lawnmower coverage, full-speed transit to the pattern"),
+        Variant("lawnmower-paper", "lawnmower", None, None,
+                "the paper's pattern: 3 lanes at 14.43 m, full-speed transit to it",
+                (("lawnmower", "lanes", (3,)), ("lawnmower", "overlaps", (0.0,)))),
+        Variant("lawnmower-slow", "lawnmower", None, None,
+                "best lawnmower coverage, flown from the start at the pattern's slow speed",
+                (("lawnmower", "start", LawnmowerStart.SLOW),), default=False),
         Variant("rig-tree", "rig-tree", None, None,
                 "RIG-tree (Hollinger and Sukhatme 2014), receding horizon"),
+        Variant("rig-tree-20s", "rig-tree", None, None,
+                "RIG-tree with the paper's 20 s of tree growth per replan",
+                (("rigtree", "time_limit_s", 20.0),), default=False),
     )
 }
 """The paper's variants by name, in the order a campaign runs them."""
@@ -111,14 +128,19 @@ def available_variants() -> list[Variant]:
     return [v for v in VARIANTS.values() if v.planner in kinds]
 
 
+def default_variants() -> list[Variant]:
+    """The variants a campaign runs when none are named."""
+    return [v for v in available_variants() if v.default]
+
+
 def parse_variants(text: str | None) -> list[Variant]:
-    """``"ipp,lawnmower"`` as variants, in the order given; ``None``: every available variant.
+    """``"ipp,lawnmower"`` as variants, in the order given; ``None``: every default variant.
 
     An unknown name, a repeated name or a variant whose planner is not installed raises
     ``CampaignError`` naming it and the allowed names.
     """
     if text is None:
-        return available_variants()
+        return default_variants()
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise CampaignError("--planners needs at least one variant name")
@@ -140,7 +162,8 @@ def parse_variants(text: str | None) -> list[Variant]:
 
 
 def variant_config(config: MissionConfig, variant: Variant, timing: Timing) -> MissionConfig:
-    """``config`` with the variant's objective and optimiser and the timing's budget rule."""
+    """``config`` with the variant's objective, optimiser and settings, and the timing's budget
+    rule."""
     planner = config.planner
     if variant.objective is not None:
         planner = dataclasses.replace(planner, objective=variant.objective)
@@ -149,7 +172,11 @@ def variant_config(config: MissionConfig, variant: Variant, timing: Timing) -> M
     simulation = dataclasses.replace(
         config.simulation, charge_planning_time=timing is Timing.CHARGED
     )
-    return config.replace(planner=planner, simulation=simulation)
+    config = config.replace(planner=planner, simulation=simulation)
+    for table, key, value in variant.settings:
+        config = config.replace(**{table: dataclasses.replace(getattr(config, table),
+                                                              **{key: value})})
+    return config
 
 
 @dataclass(frozen=True)

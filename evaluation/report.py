@@ -250,6 +250,7 @@ COMPARISONS: tuple[Comparison, ...] = (
             ("ipp", "IPP (time-varying, global CMA-ES)", "goldenrod"),
             ("rig-tree", "RIG-tree", "purple"),
             ("lawnmower", "lawnmower coverage", "green"),
+            ("lawnmower-paper", "the paper's 3-lane lawnmower", "olive"),
         ),
     ),
     Comparison(
@@ -277,6 +278,10 @@ PAIRS: tuple[tuple[str, str], ...] = (
     ("ipp", "rig-tree"),
     ("ipp", "lawnmower"),
     ("rig-tree", "lawnmower"),
+    ("ipp", "lawnmower-paper"),
+    ("lawnmower", "lawnmower-paper"),
+    ("lawnmower", "lawnmower-slow"),
+    ("rig-tree-20s", "rig-tree"),
     ("ipp", "ipp-information"),
     ("ipp", "ipp-classification"),
     ("ipp-classification", "ipp-information"),

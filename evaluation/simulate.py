@@ -79,11 +79,19 @@ def summary_table(trial: Trial, config: MissionConfig) -> str:
         ("planning time per replan",
          f"median {np.median(plan_t):.2f} s, max {np.max(plan_t):.2f} s" if plan_t else "-"),
         ("objective evaluations", f"{evals}"),
-        ("false positives", f"{r.false_positives}"),
+        ("false positives", _false_positives(r.false_positives, config)),
         ("ended", r.stop_reason),
     ]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
+
+
+def _false_positives(count: int, config: MissionConfig) -> str:
+    """The realised false-positive cells, and the cap they were drawn under."""
+    sim = config.simulation
+    if sim.false_positive_cap is None or sim.false_positive_scope.value == "none":
+        return f"{count} cells (no cap)"
+    return f"{count} cells (cap {sim.false_positive_cap} per {sim.false_positive_scope.value})"
 
 
 def variant_label(trial: Trial, config: MissionConfig) -> str:

@@ -9,12 +9,20 @@ Lane direction, lane count, overlap and speed are searched; among the patterns t
 cell within the budget, the one with the lowest predicted final entropy (maximum-likelihood
 measurements on the current map, no knowledge of the ground truth) is kept. If none sees every
 cell (measurements fall every 1 / f s, not at the lanes' ends), the one that sees the most is.
+
+Where the pattern starts (``LawnmowerConfig.start``): the paper starts "both IPP schemes" above the
+field's centre at 40 m and says nothing of the lawnmower's start. ``transit`` (the default) flies
+from the mission's start to the pattern's first waypoint at full speed, then the pattern at the
+slowest speed that fits what is left; ``pattern`` starts the mission at rest at that waypoint;
+``slow`` flies the transit as part of the pattern, at the pattern's slow speed (this project's
+first reading, kept for comparison).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -33,7 +41,24 @@ if TYPE_CHECKING:
     from mission.map import WeedMap
     from mission.sensor import SensorModel
 
-__all__ = ["LawnmowerConfig", "LawnmowerPattern", "LawnmowerPlanner", "coverage_mask"]
+__all__ = [
+    "LawnmowerConfig",
+    "LawnmowerPattern",
+    "LawnmowerPlanner",
+    "LawnmowerStart",
+    "coverage_mask",
+]
+
+#: Closer than this to the pattern's first waypoint, the vehicle is there (no transit).
+_AT_START_M = 0.5
+
+
+class LawnmowerStart(StrEnum):
+    """How the lawnmower gets to its pattern (see the module docstring)."""
+
+    TRANSIT = "transit"
+    PATTERN = "pattern"
+    SLOW = "slow"
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,8 +70,14 @@ class LawnmowerConfig:
     overlaps: tuple[float, ...] = (0.0, 0.1)
     min_speed_m_s: float = 0.1
     waypoint_spacing_m: float = 10.0
+    start: LawnmowerStart = LawnmowerStart.TRANSIT
 
     def __post_init__(self) -> None:
+        if not isinstance(self.start, LawnmowerStart):
+            raise ConfigError(
+                f"lawnmower.start must be one of {', '.join(s.value for s in LawnmowerStart)}, "
+                f"got {self.start!r}"
+            )
         if not (isinstance(self.max_lanes, int) and self.max_lanes >= 1):
             raise ConfigError(f"lawnmower.max_lanes must be an integer >= 1, got {self.max_lanes}")
         if self.lanes is not None and (
@@ -112,6 +143,18 @@ class LawnmowerPlanner:
         self.trajectory_config = trajectory or TrajectoryConfig()
         self.config = config or LawnmowerConfig()
         self.patterns: list[LawnmowerPattern] = []
+        self._pending: NDArray[np.float64] | None = None
+
+    def start_position(self, default: NDArray[np.float64], budget_s: float) -> NDArray[np.float64]:
+        """Where the mission starts: the best pattern's first waypoint with ``start = pattern``,
+        else ``default`` (above the field's centre)."""
+        if self.config.start is not LawnmowerStart.PATTERN:
+            return default
+        best = self._search(None, budget_s, 0.0, None)
+        if best is None:
+            return default
+        self._pending = best[3]
+        return np.asarray(best[3][0], dtype=np.float64).copy()
 
     def plan(
         self,
@@ -123,40 +166,110 @@ class LawnmowerPlanner:
         first_measurement_s: float = 0.0,
         clock: Callable[[], float] | None = None,
     ) -> Plan | None:
-        """The best complete-coverage pattern from ``state``; ``None`` if none fits the budget."""
+        """The best complete-coverage pattern from ``state`` (after a fast transit to it, with
+        ``start = transit``); ``None`` if none fits the budget."""
         del rng  # the search is deterministic
         started = clock() if clock is not None else None
         remaining = budget_s - elapsed_s
+        pending = self._pending
+        self._pending = None
+        if pending is not None and self._at(state, pending[0]):
+            found = self._slowest_within(state, pending[1:], remaining)
+            if found is not None:
+                return self._plan_of(wmap, found[1], pending, first_measurement_s, remaining,
+                                     1, started, clock)
+        if self.config.start is LawnmowerStart.SLOW:
+            best = self._search(state, remaining, first_measurement_s, wmap)
+            if best is None:
+                return None
+            _, traj, _, waypoints = best
+            return self._plan_of(wmap, traj, waypoints, first_measurement_s, remaining,
+                                 len(self.patterns), started, clock)
+        best = self._search(None, remaining, first_measurement_s, wmap, transit_from=state)
+        if best is None:
+            return None
+        _, traj, _, waypoints = best
+        if self._at(state, waypoints[0]):
+            return self._plan_of(wmap, traj, waypoints, first_measurement_s, remaining,
+                                 len(self.patterns), started, clock)
+        # Fly to the pattern's start at full speed; the next plan flies the pattern from there.
+        self._pending = waypoints
+        transit = plan_trajectory(state, waypoints[:1], self.limits, self.trajectory_config)
+        return self._plan_of(wmap, transit, waypoints[:1], first_measurement_s, remaining,
+                             len(self.patterns), started, clock)
+
+    @staticmethod
+    def _at(state: State, point: NDArray[np.float64]) -> bool:
+        return bool(np.linalg.norm(np.asarray(state.position) - point) < _AT_START_M)
+
+    def _search(
+        self,
+        state: State | None,
+        remaining: float,
+        first_measurement_s: float,
+        wmap: WeedMap | None,
+        transit_from: State | None = None,
+    ) -> (
+        tuple[tuple[float, float], Trajectory, NDArray[np.float64], NDArray[np.float64]] | None
+    ):
+        """The best pattern: from ``state`` (through all its waypoints), or, with ``state`` None,
+        from rest at its own first waypoint, after a full-speed transit from ``transit_from``
+        (its time taken from ``remaining``) when given. ``wmap`` None ranks on coverage alone."""
         period = self.sensor.period_s
         best: (
             tuple[tuple[float, float], Trajectory, NDArray[np.float64], NDArray[np.float64]] | None
         ) = None
         self.patterns = []
-        for along, lanes, overlap, altitude in self._candidates():
+        for along, lanes, _overlap, altitude in self._candidates():
             waypoints = self._waypoints(along, lanes, altitude)
-            found = self._slowest_within(state, waypoints, remaining)
+            left = remaining
+            if state is None:
+                start = State.at_rest(waypoints[0])
+                rest = waypoints[1:]
+                if transit_from is not None and not self._at(transit_from, waypoints[0]):
+                    left -= plan_trajectory(transit_from, waypoints[:1], self.limits,
+                                            self.trajectory_config).duration_s
+            else:
+                start, rest = state, waypoints
+            found = self._slowest_within(start, rest, left)
             if found is None:
                 continue
             speed, traj = found
-            times = measurement_times(traj.duration_s, period, first_measurement_s, remaining)
+            times = measurement_times(traj.duration_s, period, first_measurement_s, left)
             positions = traj.positions(times)
             coverage = float(coverage_mask(self.field, self.sensor, positions).mean())
-            work = Prediction(wmap, self.sensor)
-            work.measure_all(positions, Gain.INFORMATION)
-            entropy = float(work.entropy.sum())
+            if wmap is not None:
+                work = Prediction(wmap, self.sensor)
+                work.measure_all(positions, Gain.INFORMATION)
+                entropy = float(work.entropy.sum())
+            else:
+                entropy = 0.0
             self.patterns.append(
                 LawnmowerPattern(along, lanes, altitude, speed, traj.duration_s, coverage, entropy)
             )
-            del overlap
             # Complete coverage first, then the lowest predicted entropy; if no pattern sees every
             # cell, the one that sees the most.
             rank = (0.0 if coverage >= 1.0 else 1.0 - coverage, entropy)
             if best is None or rank < best[0]:
                 best = (rank, traj, times, waypoints)
-        if best is None:
-            return None
-        (_, entropy), traj, times, waypoints = best
-        gain = wmap.entropy() - entropy
+        return best
+
+    def _plan_of(
+        self,
+        wmap: WeedMap,
+        traj: Trajectory,
+        waypoints: NDArray[np.float64],
+        first_measurement_s: float,
+        remaining: float,
+        evaluations: int,
+        started: float | None,
+        clock: Callable[[], float] | None,
+    ) -> Plan:
+        period = self.sensor.period_s
+        times = measurement_times(traj.duration_s, period, first_measurement_s, remaining)
+        work = Prediction(wmap, self.sensor)
+        work.measure_all(traj.positions(times), Gain.INFORMATION)
+        gain = wmap.entropy() - float(work.entropy.sum())
         rate = gain / max(traj.duration_s, period)
         planning_time = None if started is None or clock is None else clock() - started
         return Plan(
@@ -164,7 +277,7 @@ class LawnmowerPlanner:
             measurement_times_s=times,
             viewpoints=waypoints,
             diagnostics=PlanDiagnostics(
-                evaluations=len(self.patterns),
+                evaluations=evaluations,
                 objective_before=rate,
                 objective_after=rate,
                 planning_time_s=planning_time,

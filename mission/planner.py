@@ -81,15 +81,26 @@ class CmaConfig:
 
 @dataclass(frozen=True, slots=True)
 class PlannerConfig:
-    """Horizon, objective and optimiser of the informative planner (paper's set-up by default)."""
+    """Horizon, objective and optimiser of the informative planner (paper's set-up by default).
+
+    ``time_varying_fallback``: when the time-varying objective draws classification and nothing
+    is left to classify, look for information instead (``True``); ``False`` ends the plan there,
+    as a literal reading of Alg. 1 does (the mission then stops although entropy remains).
+    """
 
     horizon: int = 5
     objective: Objective = Objective.TIME_VARYING
     optimizer: Optimizer = Optimizer.GLOBAL
     intermediate_points: int = 1
     cma: CmaConfig = field(default_factory=CmaConfig)
+    time_varying_fallback: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.time_varying_fallback, bool):
+            raise ConfigError(
+                "planner.time_varying_fallback must be true or false, got "
+                f"{self.time_varying_fallback!r}"
+            )
         if not (isinstance(self.horizon, int) and self.horizon >= 2):
             raise ConfigError(f"planner.horizon must be an integer >= 2, got {self.horizon!r}")
         if not (isinstance(self.intermediate_points, int) and self.intermediate_points >= 0):
@@ -262,11 +273,16 @@ class InformativePlanner:
         min_time = self.sensor.period_s
         for _ in range(self.config.horizon - 1):
             gain = choose_objective(self.config.objective, t, budget_s, rng)
-            values = np.array([work.measure(p, gain, apply=False) for p in self.lattice])
             distance = np.linalg.norm(self.lattice - current, axis=1)
             travel = rest_to_rest_time_s(distance, self.limits)
-            score = np.where(values > 0.0, values / np.maximum(travel, min_time), -np.inf)
+            score = self._scores(work, gain, travel, min_time)
             best = int(np.argmax(score))
+            if not np.isfinite(score[best]) and self._falls_back(gain):
+                # A classification draw with nothing left to classify: entropy may remain, so
+                # the time-varying objective looks for information instead of ending the mission.
+                gain = Gain.INFORMATION
+                score = self._scores(work, gain, travel, min_time)
+                best = int(np.argmax(score))
             if not np.isfinite(score[best]):
                 break
             chosen = self.lattice[best]
@@ -283,6 +299,23 @@ class InformativePlanner:
         if not gains:
             return None, np.zeros(0, dtype=bool), []
         return np.array(vertices), np.array(is_global), gains
+
+    def _scores(
+        self, work: Prediction, gain: Gain, travel: NDArray[np.float64], min_time: float
+    ) -> NDArray[np.float64]:
+        """Each lattice point's predicted gain per second of travel (-inf where it gains nothing)."""
+        values = np.array([work.measure(p, gain, apply=False) for p in self.lattice])
+        score: NDArray[np.float64] = np.where(
+            values > 0.0, values / np.maximum(travel, min_time), -np.inf
+        )
+        return score
+
+    def _falls_back(self, gain: Gain) -> bool:
+        return (
+            gain is Gain.CLASSIFICATION
+            and self.config.objective is Objective.TIME_VARYING
+            and self.config.time_varying_fallback
+        )
 
     # --- Alg. 1, line 11 ---------------------------------------------------------------------
 

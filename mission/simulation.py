@@ -1,11 +1,18 @@
 """The simulated mission (paper Section VI-A): plan, fly while measuring, replan, until the budget.
 
-The vehicle starts at rest above the field's centre. Each cycle asks the planner for a plan from
+The vehicle starts at rest above the field's centre (or where the planner asks to start: a
+lawnmower may start at its own pattern). Each cycle asks the planner for a plan from
 the state reached, flies it, and takes a noisy classifier measurement whenever the camera is due
 (at most every 1 / f s of mission time), updating the map by Eq. 2. The cycle repeats until the
 budget is spent or the planner has nothing left to learn. With ``charge_planning_time`` the
 vehicle hovers while it plans and the planning time is taken from the budget; otherwise planning
 is free, as in the paper's figures.
+
+The simulated classifier's false positives are capped (the paper: "the number of false positive
+cells is limited to 800 to avoid excessive noise in non-occupied regions", without saying over
+what). :class:`FalsePositiveScope` says over what: per image (the default: every image keeps its
+noise), per mission (the whole cap is spent on the first high image, after which non-weed cells
+never lie), or not at all.
 """
 
 from __future__ import annotations
@@ -13,7 +20,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
+from enum import StrEnum
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -29,6 +37,7 @@ if TYPE_CHECKING:
     from mission.planner import Plan
 
 __all__ = [
+    "FalsePositiveScope",
     "MissionResult",
     "Planner",
     "Replan",
@@ -39,6 +48,14 @@ __all__ = [
 ]
 
 Clock = Callable[[], float]
+
+
+class FalsePositiveScope(StrEnum):
+    """What ``false_positive_cap`` limits: each image, the whole mission, or nothing."""
+
+    IMAGE = "image"
+    MISSION = "mission"
+    NONE = "none"
 
 
 class Planner(Protocol):
@@ -56,6 +73,15 @@ class Planner(Protocol):
     ) -> Plan | None: ...
 
 
+@runtime_checkable
+class ChoosesItsStart(Protocol):
+    """A planner that says where the mission starts (a lawnmower at its own pattern)."""
+
+    def start_position(
+        self, default: NDArray[np.float64], budget_s: float
+    ) -> NDArray[np.float64]: ...
+
+
 @dataclass(frozen=True, slots=True)
 class SimulationConfig:
     """The mission's budget, start and simulated classifier (the paper's set-up by default)."""
@@ -63,6 +89,7 @@ class SimulationConfig:
     budget_s: float = 300.0
     start_altitude_m: float = 40.0
     false_positive_cap: int | None = 800
+    false_positive_scope: FalsePositiveScope = FalsePositiveScope.IMAGE
     charge_planning_time: bool = False
     path_rate_hz: float = 2.0
 
@@ -77,6 +104,12 @@ class SimulationConfig:
             raise ConfigError(
                 "simulation.false_positive_cap must be >= 0 (or absent for no cap), got "
                 f"{self.false_positive_cap}"
+            )
+        if not isinstance(self.false_positive_scope, FalsePositiveScope):
+            raise ConfigError(
+                "simulation.false_positive_scope must be one of "
+                f"{', '.join(s.value for s in FalsePositiveScope)}, got "
+                f"{self.false_positive_scope!r}"
             )
         if not self.path_rate_hz > 0:
             raise ConfigError(f"simulation.path_rate_hz must be > 0, got {self.path_rate_hz}")
@@ -93,6 +126,7 @@ class Sample:
     x_m: float
     y_m: float
     altitude_m: float
+    false_positives: int = 0  # non-weed cells this measurement reported as weeds
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,14 +198,19 @@ def run_mission(
     truth = world.truth_grid()
     wmap = WeedMap(field_, map_config)
     cx, cy = field_.centre
-    state = State.at_rest(np.array([cx, cy, cfg.start_altitude_m]))
+    start = np.array([cx, cy, cfg.start_altitude_m])
+    if isinstance(planner, ChoosesItsStart):
+        start = planner.start_position(start, cfg.budget_s)
+    state = State.at_rest(start)
     result = MissionResult(truth=truth)
-    fp_left = cfg.false_positive_cap
+    scope = cfg.false_positive_scope
+    cap = None if scope is FalsePositiveScope.NONE else cfg.false_positive_cap
+    fp_left = cap
     period = sensor.period_s
     elapsed = 0.0
     next_measurement = 0.0
 
-    def sample(t: float, p: NDArray[np.float64]) -> Sample:
+    def sample(t: float, p: NDArray[np.float64], false_positives: int = 0) -> Sample:
         s = Sample(
             time_s=t,
             entropy=wmap.entropy(),
@@ -180,6 +219,7 @@ def run_mission(
             x_m=float(p[0]),
             y_m=float(p[1]),
             altitude_m=float(p[2]),
+            false_positives=false_positives,
         )
         result.samples.append(s)
         if progress is not None:
@@ -222,11 +262,12 @@ def run_mission(
         n = math.floor((fly_s - offset) / period + 1e-9) + 1 if fly_s >= offset else 0
         times = offset + period * np.arange(n)
         for t, p in zip(times, traj.positions(times), strict=True):
-            used = measure(wmap, truth, sensor, p, rng, fp_left)
+            allowed = cap if scope is FalsePositiveScope.IMAGE else fp_left
+            used = measure(wmap, truth, sensor, p, rng, allowed)
             result.false_positives += used
-            if fp_left is not None:
+            if scope is FalsePositiveScope.MISSION and fp_left is not None:
                 fp_left -= used
-            sample(elapsed + float(t), p)
+            sample(elapsed + float(t), p, used)
         if n:
             next_measurement = elapsed + float(times[-1]) + period
         path_t = np.arange(0.0, fly_s, 1.0 / cfg.path_rate_hz)

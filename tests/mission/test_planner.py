@@ -8,7 +8,7 @@ import pytest
 from mission.config import MissionConfig
 from mission.experiment import make_field, run_trial
 from mission.field import Field
-from mission.lawnmower import LawnmowerPlanner, coverage_mask
+from mission.lawnmower import LawnmowerConfig, LawnmowerPlanner, LawnmowerStart, coverage_mask
 from mission.map import WeedMap
 from mission.objectives import Gain, Objective, predicted_path_gain
 from mission.planner import CmaConfig, InformativePlanner, Optimizer, PlannerConfig
@@ -112,7 +112,7 @@ def test_time_varying_objective_shifts_to_classification() -> None:
 
 
 def test_lawnmower_sees_every_cell_within_the_budget() -> None:
-    lm = LawnmowerPlanner(FIELD, SENSOR)
+    lm = LawnmowerPlanner(FIELD, SENSOR, config=LawnmowerConfig(start=LawnmowerStart.SLOW))
     plan = lm.plan(WeedMap(FIELD), START, 0.0, 300.0, np.random.default_rng(0))
     assert plan is not None
     assert plan.trajectory.duration_s <= 300.0
@@ -128,11 +128,41 @@ def test_lawnmower_sees_every_cell_within_the_budget() -> None:
 
 def test_lawnmower_rectangular_field_short_budget() -> None:
     field = Field(80, 30, 1.0)
-    lm = LawnmowerPlanner(field, SENSOR)
+    lm = LawnmowerPlanner(field, SENSOR, config=LawnmowerConfig(start=LawnmowerStart.SLOW))
     start = State.at_rest(np.array([40.0, 15.0, 20.0]))
     plan = lm.plan(WeedMap(field), start, 0.0, 150.0, np.random.default_rng(0))
     assert plan is not None and plan.trajectory.duration_s <= 150.0
     assert coverage_mask(field, SENSOR, plan.trajectory.positions(plan.measurement_times_s)).all()
+
+
+@pytest.mark.parametrize("field", [FIELD, Field(80, 30, 1.0)])
+def test_lawnmower_transits_at_full_speed_then_covers_everything(field: Field) -> None:
+    lm = LawnmowerPlanner(field, SENSOR)  # start = transit, the default
+    budget = 300.0 if field is FIELD else 150.0
+    start = State.at_rest(np.array([field.width_m / 2, field.height_m / 2, 40.0]))
+    wmap = WeedMap(field)
+    transit = lm.plan(wmap, start, 0.0, budget, np.random.default_rng(0))
+    assert transit is not None and len(transit.viewpoints) == 1
+    assert transit.trajectory.max_speed_m_s > 0.9 * lm.limits.speed_m_s  # full speed
+    end = transit.trajectory.state_at(transit.trajectory.duration_s)
+    pattern = lm.plan(wmap, end, transit.trajectory.duration_s, budget,
+                      np.random.default_rng(0))
+    assert pattern is not None
+    assert np.allclose(pattern.viewpoints[0], transit.viewpoints[0])
+    assert transit.trajectory.duration_s + pattern.trajectory.duration_s <= budget + 1e-6
+    assert pattern.trajectory.max_speed_m_s < lm.limits.speed_m_s  # slowed to fill the budget
+    seen = coverage_mask(field, SENSOR, pattern.trajectory.positions(pattern.measurement_times_s))
+    assert seen.all()
+
+
+def test_lawnmower_can_start_at_its_pattern() -> None:
+    lm = LawnmowerPlanner(FIELD, SENSOR, config=LawnmowerConfig(start=LawnmowerStart.PATTERN))
+    first = lm.start_position(np.array([25.0, 25.0, 40.0]), 300.0)
+    assert first[2] < 40.0  # the pattern's altitude, not the IPP start
+    plan = lm.plan(WeedMap(FIELD), State.at_rest(first), 0.0, 300.0, np.random.default_rng(0))
+    assert plan is not None and np.allclose(plan.viewpoints[0], first)
+    assert plan.trajectory.duration_s <= 300.0
+    assert coverage_mask(FIELD, SENSOR, plan.trajectory.positions(plan.measurement_times_s)).all()
 
 
 def test_lawnmower_without_a_feasible_pattern_returns_none() -> None:
