@@ -12,19 +12,31 @@ The time-varying objective of Alg. 1 chooses between them per viewpoint (``choos
 
 from __future__ import annotations
 
+import math
 from enum import StrEnum
+from functools import cache, lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mission.map import WeedMap, cell_entropy
+from mission.sensor import PROBABILITY_MARGIN
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
+    from mission.field import Field
+    from mission.gain_kernel import Kernel
     from mission.sensor import SensorModel
 
-__all__ = ["Gain", "Objective", "Prediction", "choose_objective", "predicted_path_gain"]
+__all__ = [
+    "Gain",
+    "Objective",
+    "Prediction",
+    "choose_objective",
+    "predicted_path_gain",
+    "warm_up",
+]
 
 
 class Objective(StrEnum):
@@ -111,8 +123,154 @@ class Prediction:
         return value
 
     def measure_all(self, positions: NDArray[np.float64], gain: Gain) -> float:
-        """Total gain of measurements at ``positions`` (``(k, 3)``), applied in order."""
+        """Total gain of measurements at ``positions`` (``(k, 3)``), applied in order.
+
+        The reference for :meth:`path_gain`, which gives the same total without applying them."""
         return sum(self.measure(p, gain) for p in positions)
+
+    def path_gain(
+        self, positions: NDArray[np.float64], gain: Gain, compiled: bool = True
+    ) -> float:
+        """What :meth:`measure_all` would return on a copy, without copying or changing anything.
+
+        With maximum-likelihood prediction a measurement adds ``inc_w > 0`` to a cell with
+        ``L > 0`` and ``inc_nw < 0`` to any other, so no cell ever changes sign and the
+        per-measurement gains telescope: their sum is ``H(L0) - H(L_final)`` (information) or
+        ``|U(L0)| - |U(L_final)|`` (classification) over the measurements' bounding box (cells
+        outside every footprint contribute exactly zero). So one entropy per cell of the box
+        instead of one per cell of every footprint. ``L_final`` is the reference's bit for bit
+        (the increments are added in the same order); the total agrees with :meth:`measure_all`
+        to rounding (about 1e-15 relative), since it is summed in another order.
+
+        With numba installed (and ``compiled``) ``L_final`` comes from the compiled kernel of
+        :mod:`mission.gain_kernel`; the numpy path here is its reference, with the same result.
+        """
+        kernel = _kernel() if compiled else None
+        pos = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1, 3)
+        if kernel is not None:
+            arguments = _kernel_arguments(self.wmap.field, self.sensor)
+            after, box = kernel(self.log_odds, pos, *arguments)
+            y0, y1, x0, x1 = box.tolist()
+            if y1 <= y0:
+                return 0.0
+        else:
+            windows, index = _windows(self.wmap.field, self.sensor, pos)
+            if windows.shape[0] == 0:
+                return 0.0
+            y0, x0 = int(windows[:, 0].min()), int(windows[:, 2].min())
+            y1, x1 = int(windows[:, 1].max()), int(windows[:, 3].max())
+            after = self.log_odds[y0:y1, x0:x1].copy()
+            positive = after > 0.0
+            for (iy0, iy1, ix0, ix1), altitude in zip(
+                (windows - [y0, y0, x0, x0]).tolist(), pos[index, 2].tolist(), strict=True
+            ):
+                inc_w, inc_nw = self.sensor.log_odds_increments(altitude)
+                sl = slice(iy0, iy1), slice(ix0, ix1)
+                after[sl] += np.where(positive[sl], inc_w, inc_nw)
+        box_ = slice(y0, y1), slice(x0, x1)
+        if gain is Gain.INFORMATION:
+            return float((self.entropy[box_] - cell_entropy(after)).sum())
+        before = self.log_odds[box_]
+        lo, hi = self.wmap.nonweed_log_odds, self.wmap.weed_log_odds
+        n_before = np.count_nonzero((before > lo) & (before < hi))
+        n_after = np.count_nonzero((after > lo) & (after < hi))
+        return float(n_before - n_after)
+
+    def point_gains(self, points: NDArray[np.float64], gain: Gain) -> NDArray[np.float64]:
+        """``measure(p, gain, apply=False)`` for each of ``points`` (``(n, 3)``), bit for bit.
+
+        Points at one altitude share the predicted "after" map, which is computed once over
+        their windows' bounding box; each point then costs two sums over its window, taken in
+        the same layout as :meth:`measure` takes them.
+        """
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        out = np.zeros(pts.shape[0], dtype=np.float64)
+        windows, index = _windows(self.wmap.field, self.sensor, pts)
+        if windows.shape[0] == 0:
+            return out
+        altitudes = pts[index, 2]
+        lo, hi = self.wmap.nonweed_log_odds, self.wmap.weed_log_odds
+        for altitude in np.unique(altitudes).tolist():
+            group = np.flatnonzero(altitudes == altitude)
+            w = windows[group]
+            y0, x0 = int(w[:, 0].min()), int(w[:, 2].min())
+            y1, x1 = int(w[:, 1].max()), int(w[:, 3].max())
+            before = self.log_odds[y0:y1, x0:x1]
+            inc_w, inc_nw = self.sensor.log_odds_increments(altitude)
+            after = before + np.where(before > 0.0, inc_w, inc_nw)
+            if gain is Gain.INFORMATION:
+                h_after = cell_entropy(after)
+            else:
+                unclassified = (before > lo) & (before < hi)
+                unclassified_after = (after > lo) & (after < hi)
+            for j, (iy0, iy1, ix0, ix1) in zip(group.tolist(), w.tolist(), strict=True):
+                sl = slice(iy0, iy1), slice(ix0, ix1)
+                local = slice(iy0 - y0, iy1 - y0), slice(ix0 - x0, ix1 - x0)
+                if gain is Gain.INFORMATION:
+                    out[index[j]] = float(
+                        self.entropy[sl].sum() - np.ascontiguousarray(h_after[local]).sum()
+                    )
+                else:
+                    out[index[j]] = float(
+                        np.count_nonzero(unclassified[local])
+                        - np.count_nonzero(unclassified_after[local])
+                    )
+        return out
+
+
+def warm_up(field: Field, sensor: SensorModel) -> None:
+    """Import and compile (or load from numba's cache) the kernel of :meth:`Prediction.path_gain`
+    now rather than on its first use."""
+    kernel = _kernel()
+    if kernel is not None:
+        log_odds = np.zeros((1, 1), dtype=np.float64)
+        kernel(log_odds, np.zeros((0, 3), dtype=np.float64), *_kernel_arguments(field, sensor))
+
+
+@cache
+def _kernel() -> Kernel | None:
+    from mission.gain_kernel import final_log_odds_kernel  # imports numba: only when needed
+
+    return final_log_odds_kernel
+
+
+@lru_cache(maxsize=16)
+def _kernel_arguments(
+    field: Field, sensor: SensorModel
+) -> tuple[float, float, float, NDArray[np.float64], NDArray[np.float64], float, float]:
+    coef_w, coef_nw = sensor.curve_coefficients
+    return (
+        math.tan(math.radians(sensor.fov_deg[0]) / 2),
+        math.tan(math.radians(sensor.fov_deg[1]) / 2),
+        field.resolution_m,
+        np.array(coef_w, dtype=np.float64),
+        np.array(coef_nw, dtype=np.float64),
+        sensor.max_altitude_m,
+        PROBABILITY_MARGIN,
+    )
+
+
+def _windows(
+    field: Field, sensor: SensorModel, positions: NDArray[np.float64]
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The cell windows ``(k, 4)`` (``iy0, iy1, ix0, ix1``) of the informative measurements among
+    ``positions`` whose window is not empty, and which positions they are, vectorised exactly
+    as ``SensorModel.footprint`` and ``Field.window`` compute them one at a time."""
+    altitude = positions[:, 2]
+    keep = (altitude > 0.0) & (altitude <= sensor.max_altitude_m)
+    h = np.maximum(altitude, 0.0)
+    half_x = h * math.tan(math.radians(sensor.fov_deg[0]) / 2)
+    half_y = h * math.tan(math.radians(sensor.fov_deg[1]) / 2)
+    r = field.resolution_m
+    x, y = positions[:, 0], positions[:, 1]
+    ix0 = np.maximum(np.ceil((x - half_x) / r - 0.5), 0.0)
+    ix1 = np.minimum(np.floor((x + half_x) / r - 0.5) + 1.0, field.nx)
+    iy0 = np.maximum(np.ceil((y - half_y) / r - 0.5), 0.0)
+    iy1 = np.minimum(np.floor((y + half_y) / r - 0.5) + 1.0, field.ny)
+    keep &= (ix1 > ix0) & (iy1 > iy0)
+    index = np.flatnonzero(keep)
+    windows = np.stack([iy0[index], iy1[index], ix0[index], ix1[index]], axis=1).astype(np.intp)
+    return windows, index
 
 
 def predicted_path_gain(

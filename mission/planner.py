@@ -26,8 +26,14 @@ import numpy as np
 
 from mission.errors import ConfigError
 from mission.lattice import LatticeConfig, build_lattice
-from mission.objectives import Gain, Objective, Prediction, choose_objective
-from mission.trajectory import DynamicLimits, State, Trajectory, TrajectoryConfig, plan_trajectory
+from mission.objectives import Gain, Objective, Prediction, choose_objective, warm_up
+from mission.trajectory import (
+    DynamicLimits,
+    State,
+    Trajectory,
+    TrajectoryConfig,
+    plan_trajectories,
+)
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -44,6 +50,7 @@ __all__ = [
     "PlanDiagnostics",
     "PlannerConfig",
     "measurement_times",
+    "settled",
 ]
 
 Clock = Callable[[], float]
@@ -59,14 +66,37 @@ class Optimizer(StrEnum):
 
 @dataclass(frozen=True, slots=True)
 class CmaConfig:
-    """CMA-ES settings: the authors' by default (population 25, 45 iterations, sigma 3, 3, 4 m)."""
+    """CMA-ES settings: the authors' by default (population 25, 45 iterations, sigma 3, 3, 4 m).
+
+    Converged: CMA-ES also stops once the best objective found has improved by less than
+    ``stall_tolerance`` (relative) over the last ``stall_iterations`` iterations (0: never).
+    """
 
     population: int = 25
     max_iterations: int = 45
     sigma_m: tuple[float, float, float] = (3.0, 3.0, 4.0)
     tol_fun: float = 1e-9
+    stall_iterations: int = 10
+    stall_tolerance: float = 1e-3
 
     def __post_init__(self) -> None:
+        if not (
+            isinstance(self.stall_iterations, int)
+            and not isinstance(self.stall_iterations, bool)
+            and self.stall_iterations >= 0
+        ):
+            raise ConfigError(
+                "cma.stall_iterations must be an integer >= 0 (0: never stop early), got "
+                f"{self.stall_iterations!r}"
+            )
+        if not (
+            isinstance(self.stall_tolerance, (int, float))
+            and math.isfinite(self.stall_tolerance)
+            and self.stall_tolerance >= 0
+        ):
+            raise ConfigError(
+                f"cma.stall_tolerance must be a number >= 0, got {self.stall_tolerance!r}"
+            )
         if not (isinstance(self.population, int) and self.population >= 2):
             raise ConfigError(f"cma.population must be an integer >= 2, got {self.population!r}")
         if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
@@ -86,6 +116,11 @@ class PlannerConfig:
     ``time_varying_fallback``: when the time-varying objective draws classification and nothing
     is left to classify, look for information instead (``True``); ``False`` ends the plan there,
     as a literal reading of Alg. 1 does (the mission then stops although entropy remains).
+
+    ``time_limit_s``: a replan given a clock returns by this many seconds after it started (on
+    that clock): CMA-ES stops before a generation that would not finish in time and the best
+    trajectory found so far is returned, the greedy start at worst. ``None`` (the default):
+    CMA-ES runs until its iteration limit or convergence, so a seed always gives the same plan.
     """
 
     horizon: int = 5
@@ -94,8 +129,19 @@ class PlannerConfig:
     intermediate_points: int = 1
     cma: CmaConfig = field(default_factory=CmaConfig)
     time_varying_fallback: bool = True
+    time_limit_s: float | None = None
 
     def __post_init__(self) -> None:
+        if self.time_limit_s is not None and not (
+            isinstance(self.time_limit_s, (int, float))
+            and not isinstance(self.time_limit_s, bool)
+            and math.isfinite(self.time_limit_s)
+            and self.time_limit_s > 0
+        ):
+            raise ConfigError(
+                "planner.time_limit_s must be a number of seconds > 0 (or \"none\" for no "
+                f"limit), got {self.time_limit_s!r}"
+            )
         if not isinstance(self.time_varying_fallback, bool):
             raise ConfigError(
                 "planner.time_varying_fallback must be true or false, got "
@@ -126,7 +172,12 @@ class PlannerConfig:
 
 @dataclass(frozen=True, slots=True)
 class PlanDiagnostics:
-    """What a replan did: objective values are predicted gain per second of flight (Eq. 1)."""
+    """What a replan did: objective values are predicted gain per second of flight (Eq. 1).
+
+    ``iterations`` are CMA-ES generations; ``stop_reason`` says why CMA-ES stopped: ``iterations``
+    (its limit), ``converged``, ``deadline`` (the time limit), ``pycma`` (one of pycma's own
+    criteria) or ``not run`` (nothing to optimise).
+    """
 
     evaluations: int
     objective_before: float
@@ -134,6 +185,8 @@ class PlanDiagnostics:
     planning_time_s: float | None
     gain: Gain
     optimizer: str
+    iterations: int = 0
+    stop_reason: str = ""
 
 
 @dataclass(frozen=True)
@@ -191,6 +244,11 @@ class InformativePlanner:
         self.limits = limits or DynamicLimits()
         self.trajectory_config = trajectory or TrajectoryConfig()
         self.lattice = build_lattice(field, sensor, self.lattice_config)
+        # The imports and the kernel's compilation (or cache load) cost seconds: pay them here,
+        # when the planner is built, rather than in the first replan.
+        warm_up(field, sensor)
+        if self.config.optimizer is not Optimizer.NONE:
+            import cma  # noqa: F401
         self._lower = np.array([0.0, 0.0, self.lattice_config.min_altitude_m])
         self._upper = np.array([field.width_m, field.height_m, self.lattice_config.max_altitude_m])
 
@@ -205,34 +263,41 @@ class InformativePlanner:
         rng: np.random.Generator,
         first_measurement_s: float = 0.0,
         clock: Clock | None = None,
+        time_limit_s: float | None = None,
     ) -> Plan | None:
         """Replan from ``state`` at mission time ``elapsed_s``; ``None`` if nothing is left
 
         ``first_measurement_s`` is how long after the plan's start the camera may next measure.
-        ``clock``, if given, times the replan (the core never reads a clock of its own).
+        ``clock``, if given, times the replan (the core never reads a clock of its own) and
+        enforces the time limit: ``time_limit_s`` if given, else ``config.time_limit_s``.
         """
         started = clock() if clock is not None else None
+        limit = self.config.time_limit_s if time_limit_s is None else time_limit_s
+        deadline = None if started is None or limit is None else started + limit
+        state = settled(state)
         points, is_global, gains = self.select_viewpoints(wmap, state, elapsed_s, budget_s, rng)
         if points is None:
             return None
         gain = _vote(gains)
         remaining_s = budget_s - elapsed_s
 
-        evaluations = 0
         base = Prediction(wmap, self.sensor)
 
-        def fitness(vertices: NDArray[np.float64]) -> tuple[float, Trajectory]:
-            nonlocal evaluations
-            evaluations += 1
-            return self._fitness(base, state, vertices, gain, first_measurement_s, remaining_s)
+        def fitness(batch: NDArray[np.float64]) -> tuple[NDArray[np.float64], list[Trajectory]]:
+            return self._fitness(base, state, batch, gain, first_measurement_s, remaining_s)
 
-        before, best_traj = fitness(points)
+        values, trajs = fitness(points[None])
+        before, best_traj = float(values[0]), trajs[0]
         best_points, after = points, before
+        evaluations, iterations, stop = 1, 0, "not run"
         movable = self._movable(is_global)
         if movable.any() and self.config.optimizer is not Optimizer.NONE:
-            best_points, after, best_traj = self._cma(
-                points, movable, fitness, before, best_traj, rng
+            search = self._cma(
+                points, movable, fitness, before, best_traj, rng, clock, started, deadline
             )
+            best_points, after, best_traj = search.points, search.value, search.trajectory
+            evaluations += search.evaluations
+            iterations, stop = search.iterations, search.stop_reason
         period = self.sensor.period_s
         times = measurement_times(best_traj.duration_s, period, first_measurement_s, remaining_s)
         planning_time = None if started is None or clock is None else clock() - started
@@ -247,6 +312,8 @@ class InformativePlanner:
                 planning_time_s=planning_time,
                 gain=gain,
                 optimizer=self.config.optimizer.value,
+                iterations=iterations,
+                stop_reason=stop,
             ),
         )
 
@@ -303,8 +370,9 @@ class InformativePlanner:
     def _scores(
         self, work: Prediction, gain: Gain, travel: NDArray[np.float64], min_time: float
     ) -> NDArray[np.float64]:
-        """Each lattice point's predicted gain per second of travel (-inf where it gains nothing)."""
-        values = np.array([work.measure(p, gain, apply=False) for p in self.lattice])
+        """Each lattice point's predicted gain per second of travel (-inf where it gains
+        nothing)."""
+        values = work.point_gains(self.lattice, gain)
         score: NDArray[np.float64] = np.where(
             values > 0.0, values / np.maximum(travel, min_time), -np.inf
         )
@@ -330,38 +398,49 @@ class InformativePlanner:
         self,
         base: Prediction,
         state: State,
-        vertices: NDArray[np.float64],
+        batch: NDArray[np.float64],
         gain: Gain,
         first_measurement_s: float,
         remaining_s: float,
-    ) -> tuple[float, Trajectory]:
-        """Negative predicted gain per second of the trajectory through ``vertices`` (Eq. 1).
+    ) -> tuple[NDArray[np.float64], list[Trajectory]]:
+        """Negative predicted gain per second of the trajectory through each vertex list of
+        ``batch`` ``(P, k, 3)`` (Eq. 1), and the trajectories.
 
         Measurements are predicted every 1 / f s from ``first_measurement_s`` on, up to the end
-        of the trajectory or of the budget, whichever comes first.
+        of the trajectory or of the budget, whichever comes first. The trajectories are solved
+        together (one stacked solve) and each gain is the telescoped one of
+        :meth:`~mission.objectives.Prediction.path_gain`: ``base`` is never copied or changed.
         """
-        traj = plan_trajectory(state, vertices, self.limits, self.trajectory_config)
-        times = measurement_times(
-            traj.duration_s, self.sensor.period_s, first_measurement_s, remaining_s
-        )
-        total = base.copy().measure_all(traj.positions(times), gain)
-        return -total / max(traj.duration_s, self.sensor.period_s), traj
+        trajs = plan_trajectories(state, batch, self.limits, self.trajectory_config)
+        period = self.sensor.period_s
+        values = np.empty(len(trajs), dtype=np.float64)
+        for i, traj in enumerate(trajs):
+            times = measurement_times(traj.duration_s, period, first_measurement_s, remaining_s)
+            total = base.path_gain(traj.positions(times), gain)
+            values[i] = -total / max(traj.duration_s, period)
+        return values, trajs
 
     def _cma(
         self,
         points: NDArray[np.float64],
         movable: NDArray[np.bool_],
-        fitness: Callable[[NDArray[np.float64]], tuple[float, Trajectory]],
+        fitness: Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], list[Trajectory]]],
         start_value: float,
         start_traj: Trajectory,
         rng: np.random.Generator,
-    ) -> tuple[NDArray[np.float64], float, Trajectory]:
+        clock: Clock | None,
+        started: float | None,
+        deadline: float | None,
+    ) -> _Search:
         """CMA-ES over the movable points' coordinates, bounded to the field and altitude range.
 
         Out-of-bounds candidates are repaired by pycma's boundary transformation. Randomness comes
-        from ``rng`` alone, so a seeded run is reproducible.
+        from ``rng`` alone, so a seeded run without a deadline is reproducible. Each generation is
+        evaluated in one batch; with a ``deadline`` (on ``clock``) no generation is started that
+        the slowest one so far (or, before the first, the start's evaluation times the
+        population) would not finish in time.
         """
-        import cma  # pycma costs seconds to import: only when the optimiser runs
+        import cma  # imported (seconds) when the planner was built
 
         cfg = self.config.cma
         n_move = int(movable.sum())
@@ -385,19 +464,79 @@ class InformativePlanner:
             "verb_disp": 0,
         }
         es = cma.CMAEvolutionStrategy(x0, 1.0, options)
-        best_points, best_value, best_traj = points, start_value, start_traj
-        candidate = points.copy()
-        while not es.stop():
+        best = _Search(points, start_value, start_traj, 0, 0, "iterations")
+        history = [start_value]  # the best value after each generation
+        timer = clock if deadline is not None and started is not None else None
+        # Before any generation is timed: the start's evaluation, population times.
+        slowest = 0.0
+        if timer is not None and started is not None:
+            slowest = (timer() - started) * cfg.population
+        generation_start = 0.0
+        while True:
+            if es.stop():
+                if "maxiter" not in es.stop():
+                    best.stop_reason = "pycma"
+                break
+            if timer is not None and deadline is not None:
+                generation_start = timer()
+                if generation_start + slowest > deadline:
+                    best.stop_reason = "deadline"
+                    break
             xs = es.ask()
-            values = []
-            for x in xs:
-                candidate[movable] = np.clip(np.reshape(x, (n_move, 3)), self._lower, self._upper)
-                value, traj = fitness(candidate)
-                values.append(value)
-                if value < best_value:
-                    best_points, best_value, best_traj = candidate.copy(), value, traj
-            es.tell(xs, values)
-        return best_points, best_value, best_traj
+            batch = np.repeat(points[None], len(xs), axis=0)
+            batch[:, movable] = np.clip(
+                np.reshape(np.asarray(xs), (len(xs), n_move, 3)), self._lower, self._upper
+            )
+            values, trajs = fitness(batch)
+            best.evaluations += len(xs)
+            best.iterations += 1
+            for i, value in enumerate(values.tolist()):
+                if value < best.value:
+                    best.points, best.value, best.trajectory = batch[i], value, trajs[i]
+            es.tell(xs, values.tolist())
+            if timer is not None:
+                took = timer() - generation_start
+                slowest = took if best.iterations == 1 else max(slowest, took)
+            history.append(best.value)
+            n = cfg.stall_iterations
+            if n and len(history) > n and history[-1 - n] - best.value <= cfg.stall_tolerance * abs(
+                best.value
+            ):
+                best.stop_reason = "converged"
+                break
+        return best
+
+
+@dataclass(slots=True)
+class _Search:
+    """The best candidate of a CMA-ES run and how the run went."""
+
+    points: NDArray[np.float64]
+    value: float
+    trajectory: Trajectory
+    evaluations: int
+    iterations: int
+    stop_reason: str
+
+
+#: Velocity and acceleration norms below this count as rest (m/s, m/s²).
+REST_TOLERANCE = 1e-9
+
+
+def settled(state: State) -> State:
+    """``state`` with a velocity and acceleration of rounding size (below ``REST_TOLERANCE``)
+    set to exactly zero.
+
+    A plan ends at rest, but its polynomial's derivatives at the end are zero only to rounding
+    (about 1e-13): a replan from there would otherwise take the moving-start path, whose stretch
+    search is many times dearer than the exact rescaling at rest.
+    """
+    v, a = state.velocity, state.acceleration
+    if not (np.any(v) or np.any(a)):
+        return state
+    if float(np.sqrt(v @ v)) < REST_TOLERANCE and float(np.sqrt(a @ a)) < REST_TOLERANCE:
+        return State.at_rest(state.position)
+    return state
 
 
 def _vote(gains: list[Gain]) -> Gain:

@@ -26,10 +26,11 @@ from mission.errors import ConfigError
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
-__all__ = ["Footprint", "SensorModel", "simulate_labels"]
+__all__ = ["PROBABILITY_MARGIN", "Footprint", "SensorModel", "simulate_labels"]
 
-# Probabilities are kept this far from 0 and 1 so that log-odds stay finite.
-_P_EPS = 1e-3
+#: Probabilities are kept this far from 0 and 1 so that log-odds stay finite.
+PROBABILITY_MARGIN = 1e-3
+_P_EPS = PROBABILITY_MARGIN
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,6 +97,12 @@ class SensorModel:
     def period_s(self) -> float:
         """Minimum time between two measurements, 1 / f."""
         return 1.0 / self.rate_hz
+
+    @property
+    def curve_coefficients(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The two fitted curves' polynomial coefficients, highest power first (Horner's order):
+        ``P(w | weed)`` and ``P(w | non-weed)`` before clipping."""
+        return self._coef_w, self._coef_nw
 
     def probabilities(self, altitude_m: float) -> tuple[float, float]:
         """``(P(w | weed), P(w | non-weed))`` at ``altitude_m``."""

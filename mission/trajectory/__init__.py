@@ -13,7 +13,7 @@ derivative factors, cost and mapping matrices), ``vertices`` (vertex constraints
 """
 
 from mission.trajectory.config import DynamicLimits, TrajectoryConfig
-from mission.trajectory.plan import hold_trajectory, plan_trajectory
+from mission.trajectory.plan import hold_trajectory, plan_trajectories, plan_trajectory
 from mission.trajectory.trajectory import Trajectory
 from mission.trajectory.vertices import State
 
@@ -23,5 +23,6 @@ __all__ = [
     "Trajectory",
     "TrajectoryConfig",
     "hold_trajectory",
+    "plan_trajectories",
     "plan_trajectory",
 ]

@@ -15,10 +15,19 @@ import numpy as np
 
 from mission.errors import ConfigError
 from mission.trajectory.config import DynamicLimits, TrajectoryConfig
-from mission.trajectory.solver import coefficients, layout, solve, solve_segment
+from mission.trajectory.solver import (
+    coefficients,
+    coefficients_stacked,
+    layout,
+    solve,
+    solve_segment,
+    solve_stacked,
+)
 from mission.trajectory.timing import (
+    TARGET,
     SampledModes,
     allocate_segment_times,
+    allocate_segment_times_stacked,
     refined_max,
     sample_rows,
     scale_search,
@@ -30,13 +39,22 @@ from mission.trajectory.vertices import State, as_waypoints, start_transition
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["hold_trajectory", "plan_trajectory"]
+__all__ = ["hold_trajectory", "plan_trajectories", "plan_trajectory"]
 
 _DEFAULT_LIMITS = DynamicLimits()
 _DEFAULT_CONFIG = TrajectoryConfig()
 #: Further stretches of the main part tried while the start transition breaks a limit.
 _TRANSITION_ATTEMPTS = 8
 _TRANSITION_STRETCH = 1.25
+
+
+def _check_settings(start: State, limits: DynamicLimits, config: TrajectoryConfig) -> None:
+    if not isinstance(start, State):
+        raise ConfigError(f"start must be a State, got {type(start).__name__}")
+    if not isinstance(limits, DynamicLimits):
+        raise ConfigError(f"limits must be a DynamicLimits, got {type(limits).__name__}")
+    if not isinstance(config, TrajectoryConfig):
+        raise ConfigError(f"config must be a TrajectoryConfig, got {type(config).__name__}")
 
 
 def plan_trajectory(
@@ -62,12 +80,7 @@ def plan_trajectory(
 
     Raises ``ConfigError`` for bad waypoints, start state or settings.
     """
-    if not isinstance(start, State):
-        raise ConfigError(f"start must be a State, got {type(start).__name__}")
-    if not isinstance(limits, DynamicLimits):
-        raise ConfigError(f"limits must be a DynamicLimits, got {type(limits).__name__}")
-    if not isinstance(config, TrajectoryConfig):
-        raise ConfigError(f"config must be a TrajectoryConfig, got {type(config).__name__}")
+    _check_settings(start, limits, config)
     points = as_waypoints(waypoints)
     n_coefficients = config.n_coefficients
     half = n_coefficients // 2
@@ -135,6 +148,113 @@ def plan_trajectory(
         coefficients=coeffs,
         segment_times_s=times,
         vertices=vertices,
+        cost_derivative=config.derivative,
+        feasible=max_speed <= limits.speed_m_s and max_accel <= limits.accel_m_s2,
+        max_speed_m_s=max_speed,
+        max_accel_m_s2=max_accel,
+    )
+
+
+def plan_trajectories(
+    start: State,
+    waypoints: ArrayLike,
+    limits: DynamicLimits = _DEFAULT_LIMITS,
+    config: TrajectoryConfig = _DEFAULT_CONFIG,
+) -> list[Trajectory]:
+    """:func:`plan_trajectory` for each of ``P`` waypoint lists of one length, ``(P, k, 3)``.
+
+    Starts without acceleration (no start transition), the planner's case, share one stacked
+    solve, one batched sampling and, at rest, one vectorised stretch; each trajectory equals
+    :func:`plan_trajectory`'s to rounding (about 1e-12 relative; a start at rest solves only the
+    three position columns, the start-velocity ones being zero). Other starts are planned one
+    by one.
+    """
+    _check_settings(start, limits, config)
+    batch = np.asarray(waypoints, dtype=np.float64)
+    if batch.ndim != 3 or batch.shape[0] == 0:
+        raise ConfigError(
+            f"waypoints must be a (P, k, 3) stack of waypoint lists, got shape {batch.shape}"
+        )
+    points = [as_waypoints(w) for w in batch]
+    count, k = batch.shape[:2]
+    if start_transition(start, limits.speed_m_s) is not None or k > 64:
+        return [plan_trajectory(start, w, limits, config) for w in points]
+    n_coefficients = config.n_coefficients
+    half = n_coefficients // 2
+    K = config.samples_per_segment
+    head_position, head_velocity = start.position, start.velocity
+    moving = bool(np.any(head_velocity))
+    vertices = np.concatenate(
+        [np.broadcast_to(head_position, (count, 1, 3)), batch], axis=1
+    )  # (P, V, 3)
+    lay = layout(k + 1, n_coefficients, config.derivative, config.end_at_rest)
+    columns = 6 if moving else 3
+    values = np.zeros((count, k + 1, half, columns), dtype=np.float64)
+    values[:, :, 0, :3] = vertices - head_position
+    if moving:
+        values[:, 0, 1, 3:] = head_velocity
+    times = allocate_segment_times_stacked(vertices, limits, config.min_segment_time_s)
+    modes = coefficients_stacked(solve_stacked(times, values, lay), times)  # (P, m, N, c)
+    samples = np.matmul(sample_rows(n_coefficients, K), modes)  # (P, m, 2K, c)
+    modes[:, :, 0, :3] += head_position
+    if moving:
+        out = []
+        for p in range(count):
+            data = SampledModes(samples[p], times[p], limits)
+            factor, max_speed, max_accel = scale_search(
+                data, limits, config.max_stretch_iterations, True
+            )
+            out.append(
+                _trajectory(
+                    modes[p, :, :, :3] + factor * modes[p, :, :, 3:],
+                    times[p] * factor,
+                    vertices[p],
+                    config,
+                    limits,
+                    max_speed,
+                    max_accel,
+                )
+            )
+        return out
+    # At rest the peaks scale exactly as 1/f and 1/f² (see ``scale_search``).
+    sq = np.einsum("pmkd,pmkd->pmk", samples, samples)
+    t2 = times**2
+    speed = np.sqrt((refined_max(sq[:, :, :K]) / t2).max(axis=1))
+    accel = (refined_max(np.sqrt(np.maximum(sq[:, :, K:], 0.0))) / t2).max(axis=1)
+    worst = np.maximum(speed / limits.speed_m_s, np.sqrt(accel / limits.accel_m_s2))
+    stretch = np.where(
+        (worst <= 1.0) | (config.max_stretch_iterations == 0), 1.0, worst / TARGET
+    )
+    speed = np.where(stretch == 1.0, speed, speed / stretch)
+    accel = np.where(stretch == 1.0, accel, accel / (stretch * stretch))
+    coeffs = modes
+    return [
+        _trajectory(
+            coeffs[p],
+            times[p] * stretch[p],
+            vertices[p],
+            config,
+            limits,
+            float(speed[p]),
+            float(accel[p]),
+        )
+        for p in range(count)
+    ]
+
+
+def _trajectory(
+    coeffs: NDArray[np.float64],
+    times: NDArray[np.float64],
+    vertices: NDArray[np.float64],
+    config: TrajectoryConfig,
+    limits: DynamicLimits,
+    max_speed: float,
+    max_accel: float,
+) -> Trajectory:
+    return Trajectory(
+        coefficients=np.array(coeffs),
+        segment_times_s=np.array(times),
+        vertices=np.array(vertices),
         cost_derivative=config.derivative,
         feasible=max_speed <= limits.speed_m_s and max_accel <= limits.accel_m_s2,
         max_speed_m_s=max_speed,

@@ -45,7 +45,16 @@ from mission.trajectory.vertices import fixed_mask
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
-__all__ = ["Layout", "coefficients", "layout", "solve", "solve_segment", "trajectory_cost"]
+__all__ = [
+    "Layout",
+    "coefficients",
+    "coefficients_stacked",
+    "layout",
+    "solve",
+    "solve_segment",
+    "solve_stacked",
+    "trajectory_cost",
+]
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -151,6 +160,59 @@ def solve(
     return result
 
 
+@lru_cache(maxsize=64)
+def _stacked_scatter(lay: Layout, count: int) -> NDArray[np.intp]:
+    """``lay.scatter`` for ``count`` problems stacked: problem ``p``'s ``R`` at offset ``p n²``."""
+    n = lay.n_unknowns
+    out: NDArray[np.intp] = (
+        lay.scatter[None, :] + (n * n) * np.arange(count, dtype=np.intp)[:, None]
+    ).ravel()
+    _ro(out)
+    return out
+
+
+def solve_stacked(
+    segment_times_s: NDArray[np.float64], values: NDArray[np.float64], lay: Layout
+) -> NDArray[np.float64]:
+    """:func:`solve` for ``P`` problems of one shape at once: times ``(P, V - 1)``, values
+    ``(P, V, N/2, c)`` → ``(P, V, N/2, c)``.
+
+    Each ``R`` is assembled from the same blocks in the same order as :func:`solve` does (so it is
+    bit-identical) and the stack is solved by one batched ``numpy.linalg.solve``; the results
+    agree with :func:`solve` to rounding (batched products may round differently).
+    """
+    count = values.shape[0]
+    n_coefficients = lay.n_coefficients
+    half = n_coefficients // 2
+    n = lay.n_unknowns
+    n_free = lay.n_free
+    columns = values.shape[3]
+    flat_values = values.reshape(count, -1, columns)
+    d_fixed = flat_values[:, lay.fixed_index]
+    if n_free == 0:
+        return values.copy()
+    T = segment_times_s
+    s = T[:, :, None] ** lay.orders  # (P, m, N)
+    w = T ** (1.0 - 2.0 * lay.derivative)  # (P, m)
+    blocks = segment_cost_matrix(n_coefficients, lay.derivative) * (
+        (s * w[:, :, None])[:, :, :, None] * s[:, :, None, :]
+    )
+    R = np.bincount(
+        _stacked_scatter(lay, count), weights=blocks.ravel(), minlength=count * n * n
+    ).reshape(count, n, n)
+    R_PP = R[:, :n_free, :n_free]
+    R_PF = R[:, :n_free, n_free:]
+    scale = 1.0 / np.sqrt(np.diagonal(R_PP, axis1=1, axis2=2))  # (P, nP)
+    rhs = np.matmul(R_PF, d_fixed) * (-scale[:, :, None])
+    scaled = R_PP * scale[:, :, None] * scale[:, None, :]
+    d_free = np.linalg.solve(scaled, rhs) * scale[:, :, None]
+    out = np.empty((count, n, columns), dtype=np.float64)
+    out[:, lay.free_index] = d_free
+    out[:, lay.fixed_index] = d_fixed
+    result: NDArray[np.float64] = out.reshape(count, -1, half, columns)
+    return result
+
+
 @lru_cache(maxsize=256)
 def _segment_index(m: int, n_coefficients: int) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
     """Vertex-major numbers ``(m, N)`` of each segment's end-point derivatives, and their orders."""
@@ -228,6 +290,20 @@ def coefficients(
     flat = vertex_derivatives.reshape(-1, vertex_derivatives.shape[2])
     index, orders = _segment_index(segment_times_s.shape[0], n_coefficients)
     ends = flat[index] * (segment_times_s[:, None] ** orders[None, :])[:, :, None]
+    out: NDArray[np.float64] = np.matmul(inverse_mapping_matrix(n_coefficients), ends)
+    return out
+
+
+def coefficients_stacked(
+    vertex_derivatives: NDArray[np.float64], segment_times_s: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """:func:`coefficients` for ``P`` problems: ``(P, m + 1, N/2, c)`` and ``(P, m)`` →
+    ``(P, m, N, c)``."""
+    count, _, half, columns = vertex_derivatives.shape
+    n_coefficients = 2 * half
+    flat = vertex_derivatives.reshape(count, -1, columns)
+    index, orders = _segment_index(segment_times_s.shape[1], n_coefficients)
+    ends = flat[:, index] * (segment_times_s[:, :, None] ** orders)[:, :, :, None]
     out: NDArray[np.float64] = np.matmul(inverse_mapping_matrix(n_coefficients), ends)
     return out
 

@@ -47,8 +47,10 @@ if TYPE_CHECKING:
 
 __all__ = [
     "RATIO_LIMIT",
+    "TARGET",
     "SampledModes",
     "allocate_segment_times",
+    "allocate_segment_times_stacked",
     "refined_max",
     "rest_to_rest_time_s",
     "sample_rows",
@@ -66,7 +68,7 @@ _GRID_POINTS = 8
 _REFINE_POINTS = 16
 #: The search aims this far inside the limits (the feasibility check itself allows 1), so that
 #: the result is not decided by rounding and denser sampling finds at most a hair more.
-_TARGET = 0.999
+TARGET = 0.999
 
 
 def rest_to_rest_time_s(
@@ -105,6 +107,21 @@ def allocate_segment_times(
     for i in range(m - 2, -1, -1):
         smooth[i] = max(smooth[i], smooth[i + 1] / RATIO_LIMIT)
     return smooth
+
+
+def allocate_segment_times_stacked(
+    vertices: NDArray[np.float64], limits: DynamicLimits, min_segment_time_s: float
+) -> NDArray[np.float64]:
+    """:func:`allocate_segment_times` for ``P`` vertex lists ``(P, m + 1, 3)`` → ``(P, m)``,
+    bit-identical to it row by row."""
+    steps = np.diff(vertices, axis=1)
+    distance = np.sqrt(np.einsum("pij,pij->pi", steps, steps))
+    raw = np.maximum(rest_to_rest_time_s(distance, limits), min_segment_time_s)
+    m = raw.shape[1]
+    if m <= 64:
+        out: NDArray[np.float64] = (raw[:, None, :] * _decay(m)).max(axis=2)
+        return out
+    return np.stack([allocate_segment_times(v, limits, min_segment_time_s) for v in vertices])
 
 
 @lru_cache(maxsize=64)
@@ -246,17 +263,17 @@ def scale_search(
     if worst <= 1.0 or max_iterations == 0:
         return f, speed, accel
     if not moving:
-        stretch = worst / _TARGET
+        stretch = worst / TARGET
         return f * stretch, speed / stretch, accel / (stretch * stretch)
     steps = np.arange(1, min(max_iterations, _GRID_POINTS) + 1, dtype=np.float64)
     grid = f * _GRID_STEP**steps
     worst_all = data.worst(grid)
-    ok = np.flatnonzero(worst_all <= _TARGET)
+    ok = np.flatnonzero(worst_all <= TARGET)
     if ok.size == 0 and max_iterations > _GRID_POINTS:
         more = f * _GRID_STEP ** np.arange(_GRID_POINTS + 1, max_iterations + 1, dtype=np.float64)
         grid = np.concatenate([grid, more])
         worst_all = np.concatenate([worst_all, data.worst(more)])
-        ok = np.flatnonzero(worst_all <= _TARGET)
+        ok = np.flatnonzero(worst_all <= TARGET)
     if ok.size == 0:
         f = float(grid[int(np.argmin(worst_all))])
         return (f, *data.maxima(f))
@@ -264,7 +281,7 @@ def scale_search(
     lower = float(grid[j - 1]) if j > 0 else f
     f = float(grid[j])
     trial = lower * (f / lower) ** (np.arange(1, _REFINE_POINTS + 1) / (_REFINE_POINTS + 1))
-    ok = np.flatnonzero(data.worst(trial) <= _TARGET)
+    ok = np.flatnonzero(data.worst(trial) <= TARGET)
     if ok.size:
         f = float(trial[int(ok[0])])
     return (f, *data.maxima(f))

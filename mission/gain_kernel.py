@@ -1,0 +1,117 @@
+"""The telescoped path gain as one compiled loop (numba), for the planner's inner loop.
+
+:meth:`mission.objectives.Prediction.path_gain` predicts a path's measurements by maximum
+likelihood and sums their gains; with numpy that is a dozen array operations over the path's
+bounding box and a few per measurement. Here the same steps run as one loop: each measurement's
+footprint window and log-odds increments (as ``SensorModel.footprint``, ``Field.window`` and
+``SensorModel.log_odds_increments`` compute them), the increments summed per cell and sign, then
+``H(L0) - H(L_final)`` (or the change of the unclassified count) over the touched cells only.
+
+numba is optional: without it :data:`path_gain_kernel` is ``None`` and the numpy path (the
+reference, which the tests compare this to within 1e-9) is used.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+__all__ = ["Kernel", "final_log_odds_kernel", "final_log_odds_python"]
+
+
+def final_log_odds_python(
+    log_odds: NDArray[np.float64],
+    positions: NDArray[np.float64],
+    tan_x: float,
+    tan_y: float,
+    resolution_m: float,
+    coef_w: NDArray[np.float64],
+    coef_nw: NDArray[np.float64],
+    max_altitude_m: float,
+    p_eps: float,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """The kernel's source (plain Python on arrays; numba compiles it to
+    :data:`final_log_odds_kernel`): the log-odds after ML-predicted measurements at
+    ``positions`` over their bounding box, and the box ``(iy0, iy1, ix0, ix1)`` (empty, with
+    ``iy1 <= iy0``, if no measurement is informative)."""
+    ny, nx = log_odds.shape
+    k = positions.shape[0]
+    windows = np.empty((k, 4), dtype=np.int64)
+    increments = np.empty((k, 2), dtype=np.float64)
+    n = 0
+    y0, y1, x0, x1 = ny, 0, nx, 0
+    for m in range(k):
+        x = positions[m, 0]
+        y = positions[m, 1]
+        altitude = positions[m, 2]
+        if not (altitude > 0.0 and altitude <= max_altitude_m):
+            continue
+        half_x = altitude * tan_x
+        half_y = altitude * tan_y
+        ix0 = max(0, math.ceil((x - half_x) / resolution_m - 0.5))
+        ix1 = min(nx, math.floor((x + half_x) / resolution_m - 0.5) + 1)
+        iy0 = max(0, math.ceil((y - half_y) / resolution_m - 0.5))
+        iy1 = min(ny, math.floor((y + half_y) / resolution_m - 0.5) + 1)
+        if ix1 <= ix0 or iy1 <= iy0:
+            continue
+        p_w = 0.0
+        for c in coef_w:
+            p_w = p_w * altitude + c
+        p_nw = 0.0
+        for c in coef_nw:
+            p_nw = p_nw * altitude + c
+        p_w = min(max(p_w, 0.5), 1.0 - p_eps)
+        p_nw = min(max(p_nw, p_eps), 0.5)
+        windows[n, 0] = iy0
+        windows[n, 1] = iy1
+        windows[n, 2] = ix0
+        windows[n, 3] = ix1
+        increments[n, 0] = math.log(p_w / p_nw)
+        increments[n, 1] = math.log((1.0 - p_w) / (1.0 - p_nw))
+        n += 1
+        y0 = min(y0, iy0)
+        y1 = max(y1, iy1)
+        x0 = min(x0, ix0)
+        x1 = max(x1, ix1)
+    box = np.array([y0, y1, x0, x1], dtype=np.int64)
+    if n == 0:
+        return np.empty((0, 0), dtype=np.float64), box
+    after = np.empty((y1 - y0, x1 - x0), dtype=np.float64)
+    positive = np.empty((y1 - y0, x1 - x0), dtype=np.bool_)
+    for iy in range(y1 - y0):
+        for ix in range(x1 - x0):
+            value = log_odds[y0 + iy, x0 + ix]
+            after[iy, ix] = value
+            positive[iy, ix] = value > 0.0
+    # Applied in order, as the reference does: no cell changes sign, so the increment of each
+    # measurement is chosen by the sign before any of them.
+    for m in range(n):
+        inc_w = increments[m, 0]
+        inc_nw = increments[m, 1]
+        for iy in range(windows[m, 0] - y0, windows[m, 1] - y0):
+            for ix in range(windows[m, 2] - x0, windows[m, 3] - x0):
+                after[iy, ix] += inc_w if positive[iy, ix] else inc_nw
+    return after, box
+
+
+Kernel = Callable[..., tuple["NDArray[np.float64]", "NDArray[np.int64]"]]
+
+
+def _compile() -> Kernel | None:
+    try:
+        import numba
+    except ImportError:
+        return None
+    compiled: Kernel = numba.njit(cache=True, nogil=True)(final_log_odds_python)
+    return compiled
+
+
+#: The compiled kernel (the arguments of :func:`final_log_odds_python`), or ``None`` without
+#: numba.
+final_log_odds_kernel = _compile()
