@@ -18,6 +18,7 @@ request plans from that hover, which any later arrival continues without a jump.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import multiprocessing
 import time
@@ -34,7 +35,7 @@ from mission.config import MissionConfig
 from mission.experiment import PlannerKind, make_planner
 from mission.field import Field
 from mission.map import WeedMap
-from mission.planner import Plan
+from mission.planner import InformativePlanner, Plan
 from mission.simulation import Planner
 from mission.trajectory import State, Trajectory
 
@@ -54,7 +55,12 @@ class PlannerError(CompanionError):
 @dataclass(frozen=True)
 class PlanRequest:
     """Everything the worker needs for one replan; small enough to pickle quickly (the map is
-    80 kB for the paper's field)."""
+    80 kB for the paper's field).
+
+    ``time_limit_s``: the informative planner returns its best plan so far within this many
+    seconds (say, the time left until the hand-over); ``None``: its configured limit. Either way
+    :meth:`PlannerWorker.plan` keeps it inside the worker's deadline.
+    """
 
     log_odds: NDArray[np.float64]
     state: State
@@ -62,6 +68,7 @@ class PlanRequest:
     budget_s: float
     first_measurement_s: float
     seed: int
+    time_limit_s: float | None = None
 
 
 def handover_time(trajectory: Trajectory, started_at_s: float, earliest_s: float) -> float:
@@ -109,15 +116,28 @@ def _plan_in_worker(request: PlanRequest) -> tuple[Plan | None, float]:
     planner, field, config = _WORKER
     wmap = WeedMap(field, config.map, request.log_odds)
     started = time.perf_counter()
-    plan = planner.plan(
-        wmap,
-        request.state,
-        request.elapsed_s,
-        request.budget_s,
-        np.random.default_rng(request.seed),
-        request.first_measurement_s,
-        time.perf_counter,
-    )
+    rng = np.random.default_rng(request.seed)
+    if isinstance(planner, InformativePlanner):
+        plan = planner.plan(
+            wmap,
+            request.state,
+            request.elapsed_s,
+            request.budget_s,
+            rng,
+            request.first_measurement_s,
+            time.perf_counter,
+            time_limit_s=request.time_limit_s,
+        )
+    else:
+        plan = planner.plan(
+            wmap,
+            request.state,
+            request.elapsed_s,
+            request.budget_s,
+            rng,
+            request.first_measurement_s,
+            time.perf_counter,
+        )
     return plan, time.perf_counter() - started
 
 
@@ -161,6 +181,7 @@ class PlannerWorker:
         """
         loop = asyncio.get_running_loop()
         pool = self._ensure_pool()
+        request = _within_deadline(request, self.config, timeout_s)
         try:
             async with asyncio.timeout(timeout_s):
                 return await loop.run_in_executor(pool, _plan_in_worker, request)
@@ -184,6 +205,20 @@ class PlannerWorker:
         pool, self._pool = self._pool, None
         if pool is not None:
             await asyncio.get_running_loop().run_in_executor(None, pool.shutdown)
+
+
+#: Of the worker's deadline, the part the planner may spend (the rest: transfer, a slow start).
+DEADLINE_SHARE = 0.8
+
+
+def _within_deadline(request: PlanRequest, config: MissionConfig, timeout_s: float) -> PlanRequest:
+    """``request`` with a time limit that ends before the worker's deadline ``timeout_s``."""
+    cap = DEADLINE_SHARE * timeout_s
+    wanted = request.time_limit_s
+    if wanted is None:
+        wanted = config.planner.time_limit_s
+    limit = cap if wanted is None else min(wanted, cap)
+    return dataclasses.replace(request, time_limit_s=limit)
 
 
 def next_measurement_offset(now_s: float, next_due_s: float) -> float:

@@ -93,3 +93,14 @@ def test_lead_follows_planning_times() -> None:
     for t in (0.5, 0.5, 0.5):
         lead.observe(t)
     assert lead.lead_s == pytest.approx(1.25)
+
+
+def test_planner_time_limit_stays_inside_the_worker_deadline() -> None:
+    from companion.replanner import DEADLINE_SHARE, _within_deadline
+
+    assert _within_deadline(request(), CONFIG, 10.0).time_limit_s == DEADLINE_SHARE * 10.0
+    asked = PlanRequest(**{**request().__dict__, "time_limit_s": 1.5})
+    assert _within_deadline(asked, CONFIG, 10.0).time_limit_s == 1.5
+    limited = CONFIG.replace(planner=PlannerConfig(time_limit_s=2.0))
+    assert _within_deadline(request(), limited, 10.0).time_limit_s == 2.0
+    assert _within_deadline(request(), limited, 1.0).time_limit_s == DEADLINE_SHARE * 1.0
