@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mission.cmaes import BoxedCmaEs
 from mission.errors import ConfigError
 from mission.lattice import LatticeConfig, build_lattice
 from mission.objectives import Gain, Objective, Prediction, choose_objective, warm_up
@@ -434,36 +435,30 @@ class InformativePlanner:
     ) -> _Search:
         """CMA-ES over the movable points' coordinates, bounded to the field and altitude range.
 
-        Out-of-bounds candidates are repaired by pycma's boundary transformation. Randomness comes
+        Out-of-bounds candidates are repaired by pycma's boundary transformation (applied to each
+        generation at once, see :mod:`mission.cmaes`). Randomness comes
         from ``rng`` alone, so a seeded run without a deadline is reproducible. Each generation is
         evaluated in one batch; with a ``deadline`` (on ``clock``) no generation is started that
         the slowest one so far (or, before the first, the start's evaluation times the
         population) would not finish in time.
         """
-        import cma  # imported (seconds) when the planner was built
-
         cfg = self.config.cma
         n_move = int(movable.sum())
         x0 = np.clip(points[movable], self._lower, self._upper).ravel()
-        lower = np.tile(self._lower, n_move)
-        upper = np.tile(self._upper, n_move)
 
         def randn(*shape: int) -> NDArray[np.float64]:
             return rng.standard_normal(shape)
 
-        options = {
-            "popsize": cfg.population,
-            "maxiter": cfg.max_iterations,
-            "tolfun": cfg.tol_fun,
-            "bounds": [lower.tolist(), upper.tolist()],
-            "CMA_stds": np.tile(cfg.sigma_m, n_move).tolist(),
-            "seed": math.nan,
-            "randn": randn,
-            "verbose": -9,
-            "verb_log": 0,
-            "verb_disp": 0,
-        }
-        es = cma.CMAEvolutionStrategy(x0, 1.0, options)
+        es = BoxedCmaEs(
+            x0,
+            np.tile(self._lower, n_move),
+            np.tile(self._upper, n_move),
+            np.tile(cfg.sigma_m, n_move),
+            cfg.population,
+            cfg.max_iterations,
+            cfg.tol_fun,
+            randn,
+        )
         best = _Search(points, start_value, start_traj, 0, 0, "iterations")
         history = [start_value]  # the best value after each generation
         timer = clock if deadline is not None and started is not None else None
@@ -485,7 +480,7 @@ class InformativePlanner:
             xs = es.ask()
             batch = np.repeat(points[None], len(xs), axis=0)
             batch[:, movable] = np.clip(
-                np.reshape(np.asarray(xs), (len(xs), n_move, 3)), self._lower, self._upper
+                np.reshape(xs, (len(xs), n_move, 3)), self._lower, self._upper
             )
             values, trajs = fitness(batch)
             best.evaluations += len(xs)
@@ -493,7 +488,7 @@ class InformativePlanner:
             for i, value in enumerate(values.tolist()):
                 if value < best.value:
                     best.points, best.value, best.trajectory = batch[i], value, trajs[i]
-            es.tell(xs, values.tolist())
+            es.tell(values.tolist())
             if timer is not None:
                 took = timer() - generation_start
                 slowest = took if best.iterations == 1 else max(slowest, took)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mission import objectives
+from mission.cmaes import BoxedCmaEs, into_box
 from mission.config import MissionConfig, mission_config_from_dict
 from mission.errors import ConfigError
 from mission.field import Field
@@ -302,3 +303,52 @@ def test_time_limit_reads_none_and_seconds() -> None:
     assert mission_config_from_dict({"planner": {"time_limit_s": "none"}}) == MissionConfig()
     config = mission_config_from_dict({"planner": {"time_limit_s": 2.5}})
     assert config.planner.time_limit_s == 2.5
+
+
+def test_boxed_cma_es_asks_what_pycma_with_bounds_asks() -> None:
+    import math
+
+    import cma
+
+    lower = np.tile([0.0, 0.0, 8.0], 4)
+    upper = np.tile([50.0, 50.0, 26.0], 4)
+    x0 = np.array([0.0, 25.0, 8.0, 50.0, 10.0, 26.0, 3.0, 3.0, 20.0, 49.0, 49.0, 9.0])
+    stds = np.tile([3.0, 3.0, 4.0], 4)
+
+    def value(x: NDArray[np.float64]) -> float:
+        return float(np.sum((x - 20.3) ** 2) + np.sin(np.sum(x)))
+
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    options = {
+        "popsize": 12, "maxiter": 15, "tolfun": 1e-9, "bounds": [lower.tolist(), upper.tolist()],
+        "CMA_stds": stds.tolist(), "seed": math.nan,
+        "randn": lambda *shape: rng_a.standard_normal(shape),
+        "verbose": -9, "verb_log": 0, "verb_disp": 0,
+    }
+    reference = cma.CMAEvolutionStrategy(x0, 1.0, options)
+    boxed = BoxedCmaEs(
+        x0, lower, upper, stds, 12, 15, 1e-9, lambda *shape: rng_b.standard_normal(shape)
+    )
+    generations = 0
+    while not reference.stop():
+        expected = np.array(reference.ask())
+        got = boxed.ask()
+        assert np.array_equal(got, expected)
+        values = [value(x) for x in expected]
+        reference.tell(list(expected), values)
+        boxed.tell(values)
+        generations += 1
+    assert generations == 15 and boxed.stop()
+
+
+def test_into_box_is_pycmas_transformation() -> None:
+    from cma.transformations import BoxConstraintsLinQuadTransformation
+
+    rng = np.random.default_rng(6)
+    lower = np.array([0.0, -3.0, 8.0])
+    upper = np.array([50.0, 2.0, 26.0])
+    box = BoxConstraintsLinQuadTransformation([[lo, u] for lo, u in zip(lower, upper, strict=True)])
+    genotypes = rng.normal(15.0, 60.0, (200, 3))
+    al, au = box._al, box._au  # the reference's own margins
+    expected = np.array([box(g.copy()) for g in genotypes])
+    assert np.array_equal(into_box(genotypes, lower, upper, al, au), expected)
