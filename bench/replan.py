@@ -9,7 +9,8 @@ p90 and p99 planning time per replan and the objective evaluations per replan, t
 ``--scaling`` adds shorter missions over larger fields and finer cells.
 
     python3 bench/replan.py [--against DIR] [--seeds 5] [--budget-s 300] [--config FILE]
-                            [--scaling] [--scaling-seeds 2] [--scaling-budget-s 100]
+                            [--time-limit-s S] [--scaling] [--scaling-seeds 2]
+                            [--scaling-budget-s 100]
 """
 
 from __future__ import annotations
@@ -45,6 +46,10 @@ def _worker(args: argparse.Namespace) -> int:
         simulation=dataclasses.replace(config.simulation, budget_s=args.budget_s),
         field=Field(args.field_m, args.field_m, args.cell_m),
     )
+    if args.time_limit_s is not None and hasattr(config.planner, "time_limit_s"):
+        config = config.replace(
+            planner=dataclasses.replace(config.planner, time_limit_s=args.time_limit_s)
+        )
     import cma  # noqa: F401 - imported before the clock runs, as a long-lived worker would have it
 
     trial = run_trial(config, args.seed, "ipp", clock=time.perf_counter)
@@ -57,11 +62,13 @@ def _worker(args: argparse.Namespace) -> int:
 
 
 def _mission(tree: Path, seed: int, budget_s: float, field_m: float, cell_m: float,
-             config: Path | None) -> dict[str, list[float]]:
+             config: Path | None, time_limit_s: float | None) -> dict[str, list[float]]:
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--seed", str(seed),
            "--budget-s", str(budget_s), "--field-m", str(field_m), "--cell-m", str(cell_m)]
     if config is not None:
         cmd += ["--config", str(config)]
+    if time_limit_s is not None:
+        cmd += ["--time-limit-s", str(time_limit_s)]
     env = dict(os.environ, PYTHONPATH=str(tree))
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if out.returncode != 0:
@@ -78,7 +85,7 @@ def _row(name: str, times: list[float], evals: list[float]) -> str:
 
 
 def _case(label: str, trees: dict[str, Path], seeds: list[int], budget_s: float, field_m: float,
-          cell_m: float, config: Path | None) -> None:
+          cell_m: float, config: Path | None, time_limit_s: float | None = None) -> None:
     print(f"{label}: {field_m:g} x {field_m:g} m field, {cell_m:g} m cells, budget {budget_s:g} s, "
           f"seeds {seeds[0]}-{seeds[-1]}", flush=True)
     times: dict[str, list[float]] = {name: [] for name in trees}
@@ -89,7 +96,7 @@ def _case(label: str, trees: dict[str, Path], seeds: list[int], budget_s: float,
             order.reverse()  # alternate which tree goes first
         for name, tree in order:
             started = time.perf_counter()
-            r = _mission(tree, seed, budget_s, field_m, cell_m, config)
+            r = _mission(tree, seed, budget_s, field_m, cell_m, config, time_limit_s)
             times[name] += r["times"]
             evals[name] += r["evaluations"]
             print(f"    seed {seed} {name}: {len(r['times'])} replans, median "
@@ -114,6 +121,8 @@ def main() -> int:
     parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--budget-s", type=float, default=300.0)
     parser.add_argument("--config", type=Path)
+    parser.add_argument("--time-limit-s", type=float,
+                        help="planner.time_limit_s for the trees that have it (default: none)")
     parser.add_argument("--scaling", action="store_true",
                         help="also 100 and 200 m fields and 0.25 m cells")
     parser.add_argument("--scaling-seeds", type=int, default=2)
@@ -132,11 +141,13 @@ def main() -> int:
           f"{os.getloadavg()[0]:.1f}; this = {HERE}"
           + (f", against = {trees['against']}" if "against" in trees else ""))
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    _case("default", trees, seeds, args.budget_s, 50.0, 0.5, args.config)
+    label = "default" if args.time_limit_s is None else f"time limit {args.time_limit_s:g} s"
+    _case(label, trees, seeds, args.budget_s, 50.0, 0.5, args.config, args.time_limit_s)
     if args.scaling:
         few = seeds[: args.scaling_seeds]
         for field_m, cell_m in ((50.0, 0.5), (100.0, 0.5), (200.0, 0.5), (50.0, 0.25)):
-            _case("scaling", trees, few, args.scaling_budget_s, field_m, cell_m, args.config)
+            _case("scaling", trees, few, args.scaling_budget_s, field_m, cell_m, args.config,
+                  args.time_limit_s)
     return 0
 
 
