@@ -287,15 +287,18 @@ class InformativePlanner:
         def fitness(batch: NDArray[np.float64]) -> tuple[NDArray[np.float64], list[Trajectory]]:
             return self._fitness(base, state, batch, gain, first_measurement_s, remaining_s)
 
+        # With a deadline, what one evaluation takes: a generation is expected to take
+        # ``population`` times that until the first one has been timed.
+        evaluated = clock() if clock is not None and deadline is not None else None
         values, trajs = fitness(points[None])
+        one_s = None if clock is None or evaluated is None else clock() - evaluated
         before, best_traj = float(values[0]), trajs[0]
         best_points, after = points, before
         evaluations, iterations, stop = 1, 0, "not run"
         movable = self._movable(is_global)
         if movable.any() and self.config.optimizer is not Optimizer.NONE:
-            search = self._cma(
-                points, movable, fitness, before, best_traj, rng, clock, started, deadline
-            )
+            search = self._cma(points, movable, fitness, before, best_traj, rng, clock, one_s,
+                               deadline)
             best_points, after, best_traj = search.points, search.value, search.trajectory
             evaluations += search.evaluations
             iterations, stop = search.iterations, search.stop_reason
@@ -430,7 +433,7 @@ class InformativePlanner:
         start_traj: Trajectory,
         rng: np.random.Generator,
         clock: Clock | None,
-        started: float | None,
+        one_s: float | None,
         deadline: float | None,
     ) -> _Search:
         """CMA-ES over the movable points' coordinates, bounded to the field and altitude range.
@@ -439,7 +442,7 @@ class InformativePlanner:
         generation at once, see :mod:`mission.cmaes`). Randomness comes
         from ``rng`` alone, so a seeded run without a deadline is reproducible. Each generation is
         evaluated in one batch; with a ``deadline`` (on ``clock``) no generation is started that
-        the slowest one so far (or, before the first, the start's evaluation times the
+        the slowest one so far (or, before the first, one evaluation, ``one_s``, times the
         population) would not finish in time.
         """
         cfg = self.config.cma
@@ -461,11 +464,8 @@ class InformativePlanner:
         )
         best = _Search(points, start_value, start_traj, 0, 0, "iterations")
         history = [start_value]  # the best value after each generation
-        timer = clock if deadline is not None and started is not None else None
-        # Before any generation is timed: the start's evaluation, population times.
-        slowest = 0.0
-        if timer is not None and started is not None:
-            slowest = (timer() - started) * cfg.population
+        timer = clock if deadline is not None else None
+        slowest = (one_s or 0.0) * cfg.population
         generation_start = 0.0
         while True:
             if es.stop():

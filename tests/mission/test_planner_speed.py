@@ -244,17 +244,17 @@ def test_deadline_stops_cma_and_keeps_the_best_so_far() -> None:
     planner = _planner()
     wmap = _map(9)
     full = planner.plan(wmap, START, 60.0, 300.0, np.random.default_rng(2))
-    # Readings 0.05 s apart: the start's evaluation "takes" 0.05 s, so a generation is expected
-    # to take 0.5 s; then each generation takes 0.05 s (two readings: 0.1 s with the check).
+    # Readings 0.05 s apart: the start's evaluation "takes" 0.05 s, so the first generation is
+    # expected to take 0.5 s; then each generation takes 0.05 s (0.1 s with the check's reading).
     cut = planner.plan(
         wmap, START, 60.0, 300.0, np.random.default_rng(2), clock=iter_clock(0.05),
-        time_limit_s=0.6,
+        time_limit_s=0.8,
     )
     assert full is not None and cut is not None
     assert cut.diagnostics.stop_reason == "deadline"
     assert 1 < cut.diagnostics.evaluations < full.diagnostics.evaluations
     assert cut.diagnostics.planning_time_s is not None
-    assert cut.diagnostics.planning_time_s <= 0.6 + 0.05 + 1e-9  # the last reading's step
+    assert cut.diagnostics.planning_time_s <= 0.8 + 0.05 + 1e-9  # the last reading's step
     assert cut.diagnostics.objective_after >= cut.diagnostics.objective_before
 
 
