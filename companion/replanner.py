@@ -1,7 +1,9 @@
 """Replanning while flying: the planner in a worker process, and when to hand over.
 
-The informative planner (``mission.planner``) takes a second or two of CPU per horizon, so it runs
-in a separate process and the event loop (and with it the setpoint stream) never waits for it.
+The informative planner (``mission.planner``) takes a fraction of a second to seconds of CPU per
+horizon, so it runs in a separate process and the event loop (and with it the setpoint stream)
+never waits for it. Each request carries a time limit inside the worker's deadline: the planner
+returns its best plan so far by then rather than being abandoned.
 
 Hand-over (issue: "the new trajectory takes over without stopping"): each plan ends at rest, so
 the next one must take over before the current one starts braking into its last viewpoint. The

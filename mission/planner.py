@@ -12,6 +12,15 @@ Each replan has two stages:
    the predicted gain of the measurements taken every 1 / f s along it per unit of flight time
    (Eq. 1). "Global" moves every point but the current pose; "local" only the intermediate ones;
    "none" keeps the greedy points. The best candidate is returned only if it beats the greedy start.
+
+Anytime: with a time limit (``PlannerConfig.time_limit_s``, or per call) and a clock, CMA-ES starts
+no generation that would not finish in time, so a replan returns within the limit with the best
+trajectory found so far, the greedy start at worst. Without one, CMA-ES runs to its iteration
+limit or until it has converged (``CmaConfig.stall_iterations``), and a seed gives one plan.
+
+Each CMA-ES generation is evaluated at once: one stacked trajectory solve
+(:func:`~mission.trajectory.plan_trajectories`) and, per candidate, the telescoped predicted gain
+(:meth:`~mission.objectives.Prediction.path_gain`), which neither copies nor changes the map.
 """
 
 from __future__ import annotations
