@@ -76,6 +76,13 @@ def _interval(d: np.ndarray) -> str:
     return f"{d.mean():+8.2f} [{d.mean() - half:+8.2f}, {d.mean() + half:+8.2f}]"
 
 
+def _commit(tree: Path) -> str:
+    """The tree's commit (short hash), or its directory's name outside git."""
+    out = subprocess.run(["git", "-C", str(tree), "rev-parse", "--short", "HEAD"],
+                         capture_output=True, text=True, check=False)
+    return out.stdout.strip() or tree.name
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--against", type=Path)
@@ -92,9 +99,9 @@ def main() -> int:
     trees = {"this": HERE, "against": args.against.resolve()}
     seeds = list(range(args.first_seed, args.first_seed + args.trials))
     started = time.perf_counter()
-    print(f"this = {HERE}, against = {trees['against']}; {len(seeds)} fields (seeds "
-          f"{seeds[0]}-{seeds[-1]}), planning time {'charged' if args.charged else 'free'}",
-          flush=True)
+    print(f"this = {_commit(HERE)}, against = {_commit(trees['against'])}; {len(seeds)} fields "
+          f"(seeds {seeds[0]}-{seeds[-1]}), planning time "
+          f"{'charged' if args.charged else 'free'}", flush=True)
     results: dict[str, list[dict[str, object]]] = {}
     if args.charged:
         results = {name: [] for name in trees}

@@ -3,7 +3,7 @@
 For several seeds, a mission of the paper's set-up is simulated with the configured planner and
 every replan is timed (the mission's own classifier noise and map). Each mission runs in a
 subprocess whose ``PYTHONPATH`` is a source tree: this one, and with ``--against DIR`` another
-checkout (say ``git worktree add /tmp/old a69cf82``), on the same seeds in the same run, the two
+checkout (say ``git worktree add ../old a69cf82``), on the same seeds in the same run, the two
 alternating seed by seed so that a busy machine slows both alike. Prints per tree the median,
 p90 and p99 planning time per replan and the objective evaluations per replan, then the ratios.
 ``--scaling`` adds shorter missions over larger fields and finer cells.
@@ -114,6 +114,13 @@ def _case(label: str, trees: dict[str, Path], seeds: list[int], budget_s: float,
     print(flush=True)
 
 
+def _commit(tree: Path) -> str:
+    """The tree's commit (short hash), or its directory's name outside git."""
+    out = subprocess.run(["git", "-C", str(tree), "rev-parse", "--short", "HEAD"],
+                         capture_output=True, text=True, check=False)
+    return out.stdout.strip() or tree.name
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--against", type=Path, help="another source tree to time beside this")
@@ -138,8 +145,8 @@ def main() -> int:
     if args.against is not None:
         trees["against"] = args.against.resolve()
     print(f"python {platform.python_version()}, {os.cpu_count()} cores, load average "
-          f"{os.getloadavg()[0]:.1f}; this = {HERE}"
-          + (f", against = {trees['against']}" if "against" in trees else ""))
+          f"{os.getloadavg()[0]:.1f}; this = {_commit(HERE)}"
+          + (f", against = {_commit(trees['against'])}" if "against" in trees else ""))
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     label = "default" if args.time_limit_s is None else f"time limit {args.time_limit_s:g} s"
     _case(label, trees, seeds, args.budget_s, 50.0, 0.5, args.config, args.time_limit_s)
