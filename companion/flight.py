@@ -55,6 +55,7 @@ from companion.replanner import (
     PlannerWorker,
     PlanRequest,
     handover_time,
+    time_limit_until,
 )
 from companion.safety import Geofence, Reaction, SafetyMonitor
 from companion.streamer import SetpointStreamer
@@ -330,6 +331,7 @@ class Flight:
             budget_s=self.config.mission.budget_s,
             first_measurement_s=first,
             seed=self.config.mission.seed * 100_003 + self._plan_index,
+            time_limit_s=None if at_s is None else time_limit_until(at_s, self.clock()),
         )
         self._plan_index += 1
         plan, planning_time = await self.worker.plan(

@@ -47,6 +47,7 @@ __all__ = [
     "PlannerError",
     "PlannerWorker",
     "handover_time",
+    "time_limit_until",
 ]
 
 
@@ -211,6 +212,16 @@ class PlannerWorker:
 
 #: Of the worker's deadline, the part the planner may spend (the rest: transfer, a slow start).
 DEADLINE_SHARE = 0.8
+#: Kept free before a hand-over for sending the plan back and swapping it in (s).
+HANDOVER_MARGIN_S = 0.15
+#: The least time limit a replan gets (its greedy start takes about this).
+MIN_TIME_LIMIT_S = 0.05
+
+
+def time_limit_until(handover_s: float, now_s: float) -> float:
+    """The planner's time limit for a plan that must be back by ``handover_s`` (clock time),
+    asked for at ``now_s``: the time left, less ``HANDOVER_MARGIN_S``."""
+    return max(handover_s - now_s - HANDOVER_MARGIN_S, MIN_TIME_LIMIT_S)
 
 
 def _within_deadline(request: PlanRequest, config: MissionConfig, timeout_s: float) -> PlanRequest:

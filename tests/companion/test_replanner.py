@@ -47,12 +47,14 @@ async def test_worker_plans_in_another_process_reproducibly() -> None:
 
 
 async def test_overrun_raises_and_the_worker_is_replaced() -> None:
-    slow = MissionConfig()  # the paper's full CMA-ES: far longer than the deadline below
+    slow = MissionConfig()  # the paper's full CMA-ES
     worker = PlannerWorker(slow)
     try:
         await worker.start()
+        # The planner stops inside the deadline, but not before its greedy start: a deadline
+        # shorter than that (and than the round trip) is overrun.
         with pytest.raises(PlannerError, match="overran"):
-            await worker.plan(request(), timeout_s=0.05)
+            await worker.plan(request(), timeout_s=0.001)
         plan, _ = await worker.plan(request(), timeout_s=120.0)
         assert plan is not None
     finally:
@@ -96,7 +98,16 @@ def test_lead_follows_planning_times() -> None:
 
 
 def test_planner_time_limit_stays_inside_the_worker_deadline() -> None:
-    from companion.replanner import DEADLINE_SHARE, _within_deadline
+    from companion.replanner import (
+        DEADLINE_SHARE,
+        HANDOVER_MARGIN_S,
+        MIN_TIME_LIMIT_S,
+        _within_deadline,
+        time_limit_until,
+    )
+
+    assert time_limit_until(12.0, 10.0) == pytest.approx(2.0 - HANDOVER_MARGIN_S)
+    assert time_limit_until(10.0, 10.5) == MIN_TIME_LIMIT_S
 
     assert _within_deadline(request(), CONFIG, 10.0).time_limit_s == DEADLINE_SHARE * 10.0
     asked = PlanRequest(**{**request().__dict__, "time_limit_s": 1.5})
