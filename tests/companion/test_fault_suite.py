@@ -110,7 +110,9 @@ async def test_planner_raises_or_overruns(tmp_path: Path, how: str) -> None:
             return await original(self, request, timeout_s)
         if how == "raises":
             raise PlannerError("planner raised ValueError: injected")
-        return await original(self, request, 0.05)  # a real overrun: the worker is replaced
+        # A real overrun (the worker is replaced): the planner stops inside its deadline, but
+        # not inside one shorter than the round trip.
+        return await original(self, request, 0.001)
 
     with fault.patch.object(PlannerWorker, "plan", faulty):  # short plans: replans in budget
         out = await run_flight(tmp_path, nothing, settle=landed, budget_s=40.0,
