@@ -1,7 +1,9 @@
 """Replanning while flying: the planner in a worker process, and when to hand over.
 
-The informative planner (``mission.planner``) takes a second or two of CPU per horizon, so it runs
-in a separate process and the event loop (and with it the setpoint stream) never waits for it.
+The informative planner (``mission.planner``) takes a fraction of a second to seconds of CPU per
+horizon, so it runs in a separate process and the event loop (and with it the setpoint stream)
+never waits for it. Each request carries a time limit inside the worker's deadline: the planner
+returns its best plan so far by then rather than being abandoned.
 
 Hand-over (issue: "the new trajectory takes over without stopping"): each plan ends at rest, so
 the next one must take over before the current one starts braking into its last viewpoint. The
@@ -18,6 +20,7 @@ request plans from that hover, which any later arrival continues without a jump.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import multiprocessing
 import time
@@ -33,6 +36,7 @@ from companion.errors import CompanionError
 from companion.orphans import die_with_parent
 from mission.experiment import PlannerKind, make_planner
 from mission.map import WeedMap
+from mission.planner import InformativePlanner
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -50,6 +54,7 @@ __all__ = [
     "PlannerError",
     "PlannerWorker",
     "handover_time",
+    "time_limit_until",
 ]
 
 
@@ -60,7 +65,12 @@ class PlannerError(CompanionError):
 @dataclass(frozen=True)
 class PlanRequest:
     """Everything the worker needs for one replan; small enough to pickle quickly (the map is
-    80 kB for the paper's field)."""
+    80 kB for the paper's field).
+
+    ``time_limit_s``: the informative planner returns its best plan so far within this many
+    seconds (say, the time left until the hand-over); ``None``: its configured limit. Either way
+    :meth:`PlannerWorker.plan` keeps it inside the worker's deadline.
+    """
 
     log_odds: NDArray[np.float64]
     state: State
@@ -68,6 +78,7 @@ class PlanRequest:
     budget_s: float
     first_measurement_s: float
     seed: int
+    time_limit_s: float | None = None
 
 
 def handover_time(trajectory: Trajectory, started_at_s: float, earliest_s: float) -> float:
@@ -130,15 +141,28 @@ def _plan_in_worker(request: PlanRequest) -> tuple[Plan | None, float]:
     planner, field, config = _WORKER
     wmap = WeedMap(field, config.map, request.log_odds)
     started = time.perf_counter()
-    plan = planner.plan(
-        wmap,
-        request.state,
-        request.elapsed_s,
-        request.budget_s,
-        np.random.default_rng(request.seed),
-        request.first_measurement_s,
-        time.perf_counter,
-    )
+    rng = np.random.default_rng(request.seed)
+    if isinstance(planner, InformativePlanner):
+        plan = planner.plan(
+            wmap,
+            request.state,
+            request.elapsed_s,
+            request.budget_s,
+            rng,
+            request.first_measurement_s,
+            time.perf_counter,
+            time_limit_s=request.time_limit_s,
+        )
+    else:
+        plan = planner.plan(
+            wmap,
+            request.state,
+            request.elapsed_s,
+            request.budget_s,
+            rng,
+            request.first_measurement_s,
+            time.perf_counter,
+        )
     return plan, time.perf_counter() - started
 
 
@@ -182,6 +206,7 @@ class PlannerWorker:
         """
         loop = asyncio.get_running_loop()
         pool = self._ensure_pool()
+        request = _within_deadline(request, self.config, timeout_s)
         try:
             async with asyncio.timeout(timeout_s):
                 return await loop.run_in_executor(pool, _plan_in_worker, request)
@@ -205,6 +230,30 @@ class PlannerWorker:
         pool, self._pool = self._pool, None
         if pool is not None:
             await asyncio.get_running_loop().run_in_executor(None, pool.shutdown)
+
+
+#: Of the worker's deadline, the part the planner may spend (the rest: transfer, a slow start).
+DEADLINE_SHARE = 0.8
+#: Kept free before a hand-over for sending the plan back and swapping it in (s).
+HANDOVER_MARGIN_S = 0.15
+#: The least time limit a replan gets (its greedy start takes about this).
+MIN_TIME_LIMIT_S = 0.05
+
+
+def time_limit_until(handover_s: float, now_s: float) -> float:
+    """The planner's time limit for a plan that must be back by ``handover_s`` (clock time),
+    asked for at ``now_s``: the time left, less ``HANDOVER_MARGIN_S``."""
+    return max(handover_s - now_s - HANDOVER_MARGIN_S, MIN_TIME_LIMIT_S)
+
+
+def _within_deadline(request: PlanRequest, config: MissionConfig, timeout_s: float) -> PlanRequest:
+    """``request`` with a time limit that ends before the worker's deadline ``timeout_s``."""
+    cap = DEADLINE_SHARE * timeout_s
+    wanted = request.time_limit_s
+    if wanted is None:
+        wanted = config.planner.time_limit_s
+    limit = cap if wanted is None else min(wanted, cap)
+    return dataclasses.replace(request, time_limit_s=limit)
 
 
 def next_measurement_offset(now_s: float, next_due_s: float) -> float:

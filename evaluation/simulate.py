@@ -110,23 +110,20 @@ def summary_table(trial: Trial, config: MissionConfig) -> str:
     return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
 
 
+def _false_positives(count: int, config: MissionConfig) -> str:
+    """The realised false-positive cells, and the cap they were drawn under."""
+    sim = config.simulation
+    if sim.false_positive_cap is None or sim.false_positive_scope.value == "none":
+        return f"{count} cells (no cap)"
+    return f"{count} cells (cap {sim.false_positive_cap} per {sim.false_positive_scope.value})"
+
+
 def variant_label(trial: Trial, config: MissionConfig) -> str:
     if trial.planner is PlannerKind.LAWNMOWER:
         return "coverage"
     if trial.planner is PlannerKind.RIG_TREE:
         return "RIG-tree, receding horizon"
     return f"{config.planner.objective.value}, {config.planner.optimizer.value} CMA-ES"
-
-
-
-
-def _false_positives(count: int, config: MissionConfig) -> str:
-    cap = config.simulation.false_positive_cap
-    if cap is None:
-        return f"{count} (no cap)"
-    if count >= cap:
-        return f"{count} (the cap: simulation.false_positive_cap; none are simulated after it)"
-    return f"{count} (cap {cap})"
 
 
 def report_data(trial: Trial, config: MissionConfig, title: str, wall_time_s: float) -> (
