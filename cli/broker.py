@@ -17,6 +17,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from companion.orphans import signal_on_parent_death
+
 if TYPE_CHECKING:
     from collections.abc import Iterator
 
@@ -64,6 +66,7 @@ def private_broker(binary: str) -> Iterator[int]:
             proc = subprocess.Popen(
                 [binary, "-c", str(conf)], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                 stderr=err_file,
+                preexec_fn=signal_on_parent_death,  # noqa: PLW1509 - prctl only: ends with sitl
             )
         try:
             deadline = time.monotonic() + _START_TIMEOUT_S

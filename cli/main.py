@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from typing import TYPE_CHECKING
 
@@ -100,6 +101,10 @@ def _command_of(argv: Sequence[str]) -> str | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    if os.environ.get("WEEDSCOUT_EXIT_WITH_PARENT") == "1":  # companion.orphans
+        from companion.orphans import die_with_parent
+
+        die_with_parent()
     args_list = list(sys.argv[1:] if argv is None else argv)
     command = _command_of(args_list)
     try:

@@ -16,7 +16,11 @@ import sys
 import threading
 import time
 
-__all__ = ["die_with_parent"]
+__all__ = ["EXIT_WITH_PARENT_ENV", "die_with_parent", "signal_on_parent_death"]
+
+#: Set to 1 in a process's environment, ``weedscout`` itself ends with the process that started
+#: it (the test suite sets it, so that a killed test run leaves no command running).
+EXIT_WITH_PARENT_ENV = "WEEDSCOUT_EXIT_WITH_PARENT"
 
 _PR_SET_PDEATHSIG = 1
 _POLL_S = 0.5
@@ -29,17 +33,37 @@ def _watch(parent: int) -> None:
         time.sleep(_POLL_S)
 
 
-def die_with_parent() -> None:
-    """Make this (worker) process end when the process that started it ends."""
-    parent = os.getppid()
-    if sys.platform.startswith("linux"):
-        name = ctypes.util.find_library("c")
-        if name is not None:
-            try:
-                libc = ctypes.CDLL(name, use_errno=True)
-                libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-            except (OSError, AttributeError):
-                pass  # the watcher below still ends it
+def _load_libc() -> ctypes.CDLL | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    name = ctypes.util.find_library("c")  # runs a helper program: never in a preexec_fn
+    try:
+        return ctypes.CDLL(name or "libc.so.6", use_errno=True)
+    except OSError:
+        return None
+
+
+# Loaded at import, in the parent: a preexec_fn runs between fork and exec, where only the
+# prctl call itself is safe.
+_LIBC = _load_libc()
+
+
+def signal_on_parent_death() -> None:
+    """Ask Linux to send this process SIGTERM when its parent dies (kept across ``exec``, so it
+    also serves as a ``preexec_fn`` for a helper program such as mosquitto). No-op elsewhere."""
+    if _LIBC is not None:
+        _LIBC.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+
+
+def die_with_parent(parent_pid: int | None = None) -> None:
+    """Make this (worker) process end when the process that started it ends.
+
+    ``parent_pid`` is the starter's pid as the starter saw it (``os.getpid()`` there, passed to
+    the worker): a worker still importing when its parent died already has another parent, and
+    must not take that one for its own.
+    """
+    parent = os.getppid() if parent_pid is None else parent_pid
+    signal_on_parent_death()
     if os.getppid() != parent:  # the parent died before the request took effect
         os._exit(1)
     threading.Thread(target=_watch, args=(parent,), name="parent-watch", daemon=True).start()

@@ -23,6 +23,7 @@ import asyncio
 import dataclasses
 import math
 import multiprocessing
+import os
 import time
 from collections import deque
 from concurrent.futures import ProcessPoolExecutor
@@ -130,9 +131,9 @@ class PlanSource(Protocol):
 _WORKER: tuple[Planner, Field, MissionConfig] | None = None
 
 
-def _init_worker(config: MissionConfig, kind: str) -> None:
+def _init_worker(config: MissionConfig, kind: str, parent_pid: int) -> None:
     global _WORKER  # noqa: PLW0603 - one planner per worker process, built once
-    die_with_parent()
+    die_with_parent(parent_pid)
     _WORKER = (make_planner(config, kind), config.field, config)
 
 
@@ -185,7 +186,7 @@ class PlannerWorker:
                 max_workers=1,
                 mp_context=multiprocessing.get_context("spawn"),
                 initializer=_init_worker,
-                initargs=(self.config, self.kind),
+                initargs=(self.config, self.kind, os.getpid()),
             )
         return self._pool
 

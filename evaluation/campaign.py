@@ -344,7 +344,7 @@ class ProcessBackend:
     def run(self, runner: Runner, jobs: Sequence[TrialJob]) -> Iterator[Outcome]:
         queue = list(reversed(jobs))
         pool = ProcessPoolExecutor(self.workers, mp_context=_mp_context(),
-                                   initializer=die_with_parent)
+                                   initializer=die_with_parent, initargs=(os.getpid(),))
         try:
             running: dict[Future[dict[str, Any]], TrialJob] = {}
             while queue or running:

@@ -88,3 +88,37 @@ def test_the_planner_worker_dies_with_a_killed_sitl(tmp_path: Path) -> None:
 def test_campaign_workers_die_with_a_killed_bench(tmp_path: Path) -> None:
     _kill_and_check(["bench", "--trials", "4", "--workers", "2", "--planners", "ipp",
                      "--quiet", "--out", str(tmp_path / "c")], tmp_path)
+
+
+def test_a_killed_test_run_leaves_no_command_running(tmp_path: Path) -> None:
+    """The suite's own subprocesses (a mock autopilot, a flight, its planner worker) end with a
+    killed pytest: the suite sets WEEDSCOUT_EXIT_WITH_PARENT for every command it starts."""
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:xdist",
+         str(root / "tests/companion/test_fly_command.py")],
+        cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 120.0
+        commands: set[int] = set()
+        while time.monotonic() < deadline and not _python_workers(proc.pid):
+            assert proc.poll() is None, "the test run ended before its flight started"
+            time.sleep(0.2)
+        for child in _children(proc.pid):
+            try:
+                commands.add(child) if b"cli" in Path(f"/proc/{child}/cmdline").read_bytes() \
+                    else None
+            except OSError:
+                continue
+        commands |= _python_workers(proc.pid)
+        assert len(commands) >= 3, commands  # the mock, the flight and its planner worker
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 10.0
+        while any(_alive(c) for c in commands) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [c for c in commands if _alive(c)]
+    finally:
+        if proc.poll() is None:
+            proc.kill()

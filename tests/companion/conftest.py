@@ -24,6 +24,8 @@ from pathlib import Path
 
 import pytest
 
+from companion.orphans import signal_on_parent_death
+
 __all__ = ["MosquittoBroker", "free_tcp_port"]
 
 _START_TIMEOUT_S = 10.0
@@ -84,6 +86,7 @@ class MosquittoBroker:
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=log,
+                preexec_fn=signal_on_parent_death,  # noqa: PLW1509 - prctl only; ends with the run
             )
         deadline = time.monotonic() + _START_TIMEOUT_S
         while True:

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import pytest
 
+from companion.orphans import signal_on_parent_death
+
 
 def mavproxy_command() -> list[str]:
     """How to start MAVProxy: its script on PATH, else the script next to this Python."""
@@ -42,6 +44,7 @@ class MavProxy:
             [*mavproxy_command(), f"--master={master}", "--source-system=255", "--no-state"],
             cwd=workdir, env=env, text=True, bufsize=1,
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            preexec_fn=signal_on_parent_death,  # noqa: PLW1509 - prctl only; ends with the run
         )
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
