@@ -188,8 +188,11 @@ class Geofence:
 
     def distance_outside_m(self, position_m: ArrayLike) -> float:
         """How far (m) the field-frame point is outside the fence (horizontally or in altitude,
-        whichever is larger); 0 inside."""
+        whichever is larger); 0 inside. A position that is not three finite numbers is
+        infinitely far outside: an invalid pose is never taken for one inside the fence."""
         p = np.asarray(position_m, dtype=np.float64)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            return math.inf
         z = float(p[2])
         vertical = max(0.0, self.min_altitude_m - z, z - self.max_altitude_m)
         return max(vertical, self.horizontal_distance_outside_m(p))

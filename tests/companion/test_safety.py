@@ -313,6 +313,19 @@ def test_fence_breach_beyond_the_tolerance() -> None:
     assert too_high is not None and too_high.condition is SafetyCondition.FENCE_BREACH
 
 
+@pytest.mark.parametrize("bad", [(float("nan"), 25.0, 10.0), (25.0, float("inf"), 10.0),
+                                 (25.0, 25.0, float("nan")), (float("-inf"), 25.0, 10.0)])
+def test_a_non_finite_pose_is_outside_the_fence_and_ends_in_its_reaction(
+    bad: tuple[float, float, float],
+) -> None:
+    m = monitor(fence_breach_reaction="hold")
+    assert m.fence.distance_outside_m(np.array(bad)) == float("inf")
+    assert not m.fence.contains(np.array(bad))
+    event = m.assess(flying(), pose_at(*bad), NOW_S)
+    assert event is not None
+    assert (event.condition, event.reaction) == (SafetyCondition.FENCE_BREACH, Reaction.HOLD)
+
+
 def test_fence_is_checked_only_while_the_companion_steers() -> None:
     # taking off below the floor, or returning outside the field: the autopilot flies
     m = monitor()
