@@ -179,7 +179,9 @@ class EndAction(StrEnum):
 @dataclass(frozen=True, slots=True)
 class MissionSection:
     """The survey: its budget (flight time from the survey's start, planning included), the
-    take-off altitude, what to do at the end, the planner and its seed."""
+    take-off altitude, what to do at the end, the planner and its seed. A pause longer than
+    ``max_pause_s`` ends the survey with ``end_action`` (a forgotten pause never hovers until the
+    battery fails)."""
 
     budget_s: float = 300.0
     takeoff_altitude_m: float = 10.0
@@ -187,9 +189,10 @@ class MissionSection:
     planner: PlannerKind = PlannerKind.IPP
     seed: int = 0
     arm: bool = True
+    max_pause_s: float = 120.0
 
     def __post_init__(self) -> None:
-        _positive("mission", self, "budget_s", "takeoff_altitude_m")
+        _positive("mission", self, "budget_s", "takeoff_altitude_m", "max_pause_s")
         if not (is_int(self.seed) and 0 <= self.seed < 2**63):
             raise ConfigError(f"mission.seed must be an integer in [0, 2^63), got {self.seed!r}")
 

@@ -488,6 +488,10 @@ class Flight:
             now = self.clock()
             if self.elapsed_s(now) >= budget:
                 raise SurveyEnded("budget spent", end_reaction(self.config.mission.end_action))
+            limit = self.config.mission.max_pause_s
+            if self._paused_since is not None and now - self._paused_since > limit:
+                raise SurveyEnded(f"paused longer than mission.max_pause_s = {limit:g} s",
+                                  end_reaction(self.config.mission.end_action))
             event = self.safety.assess(self.autopilot.status(), self.autopilot.pose(), now)
             if event is not None:
                 raise SurveyEnded(f"{event.condition.value}: {event.message}", event.reaction)

@@ -488,3 +488,17 @@ def test_an_abort_acts_within_a_second_in_every_phase(tmp_path: Path, phase: str
         assert first.name in ("return_to_launch", "land", "hold"), after
         assert first.time_s - asked["at"] < 1.0, (first, asked)
     assert "arm" not in [c.name for c in after]  # it never arms again by itself
+
+
+def test_a_pause_longer_than_its_limit_ends_the_survey(tmp_path: Path) -> None:
+    async def inject(rig: Rig) -> None:
+        await surveying(rig, 5.0)
+        rig.flight.pause()  # and nobody resumes
+
+    rig = fly(tmp_path, inject)
+    s = rig.summary
+    assert s is not None and s.outcome == "paused longer than mission.max_pause_s = 120 s"
+    assert s.reaction == "return"
+    paused = next(e for e in rig.events if e["type"] == "paused")
+    ended = next(e for e in rig.events if e["type"] == "survey_ended")
+    assert 120.0 < ended["time_s"] - paused["time_s"] < 121.0
