@@ -61,6 +61,7 @@ class SafetyCondition(enum.Enum):
     DISARMED = "disarmed"
     MODE_CHANGED = "mode_changed"
     LINK_LOST = "link_lost"
+    POSE_STALE = "pose_stale"
     BATTERY_CRITICAL = "battery_critical"
     FENCE_BREACH = "fence_breach"
     BATTERY_LOW = "battery_low"
@@ -102,6 +103,8 @@ class SafetyConfig:
       switches a check off; critical must be below low;
     - ``link_loss_timeout_s`` -> ``link_loss_reaction`` (3 s -> RETURN): no telemetry for that
       long, or MAVSDK reports the system disconnected; ``None`` switches it off;
+    - ``pose_stale_s`` -> ``pose_stale_reaction`` (3 s -> RETURN): the newest position is older
+      than that although other telemetry still arrives; ``None`` switches it off;
     - ``max_field_distance_m`` (> 0): before arming, every corner of the field must be this close
       to the vehicle and to its home (``companion.preflight``).
 
@@ -122,6 +125,8 @@ class SafetyConfig:
     critical_battery_reaction: Reaction = Reaction.LAND
     link_loss_timeout_s: float | None = 3.0
     link_loss_reaction: Reaction = Reaction.RETURN
+    pose_stale_s: float | None = 3.0
+    pose_stale_reaction: Reaction = Reaction.RETURN
     max_field_distance_m: float = 500.0
 
     def __post_init__(self) -> None:
@@ -151,6 +156,7 @@ class SafetyConfig:
             "low_battery_reaction",
             "critical_battery_reaction",
             "link_loss_reaction",
+            "pose_stale_reaction",
         ):
             object.__setattr__(self, key, _reaction(key, getattr(self, key)))
         low = _optional_fraction("low_battery_fraction", self.low_battery_fraction)
@@ -165,6 +171,12 @@ class SafetyConfig:
             if timeout <= 0:
                 raise FlightConfigError(
                     f"safety.link_loss_timeout_s must be > 0 s or none (off), got {timeout}"
+                )
+        if self.pose_stale_s is not None:
+            stale = _finite("safety.pose_stale_s", self.pose_stale_s, "s")
+            if stale <= 0:
+                raise FlightConfigError(
+                    f"safety.pose_stale_s must be > 0 s or none (off), got {stale}"
                 )
         if self.fence_polygon_xy_m is not None:
             Geofence(self.fence_polygon_xy_m, margin, low_alt, high_alt)  # validates the polygon
@@ -227,7 +239,8 @@ class SafetyMonitor:
            (e.g. while the autopilot takes off);
         3. no telemetry for ``link_loss_timeout_s`` (``now_s - status.time_s``), or the
            system reported disconnected for that long -> ``link_loss_reaction``;
-        4. battery at or below ``critical_battery_fraction`` -> ``critical_battery_reaction``;
+        4. the newest pose older than ``pose_stale_s`` -> ``pose_stale_reaction``;
+        4a. battery at or below ``critical_battery_fraction`` -> ``critical_battery_reaction``;
         5. the pose is outside the fence by more than ``fence_breach_tolerance_m``, checked only
            in OFFBOARD (in the other modes the autopilot, not the companion, steers; a take-off
            below the fence floor is no breach) -> ``fence_breach_reaction``;
@@ -267,6 +280,15 @@ class SafetyMonitor:
                     cfg.link_loss_reaction,
                     f"no telemetry for {silent_s:.1f} s (limit {cfg.link_loss_timeout_s} s, "
                     f"{state})",
+                    now_s,
+                )
+        if cfg.pose_stale_s is not None and pose is not None:
+            age_s = now_s - pose.time_s
+            if not age_s <= cfg.pose_stale_s:  # a NaN time is stale too
+                return SafetyEvent(
+                    SafetyCondition.POSE_STALE,
+                    cfg.pose_stale_reaction,
+                    f"the newest position is {age_s:.1f} s old (limit {cfg.pose_stale_s} s)",
                     now_s,
                 )
         battery = status.battery_remaining

@@ -294,7 +294,8 @@ def test_a_disconnected_link_counts_from_the_last_time_it_was_seen() -> None:
     assert event is not None and event.condition is SafetyCondition.LINK_LOST
     assert "disconnected" in event.message
     # back: fresh telemetry clears it
-    assert m.assess(flying(time_s=NOW_S + 3.6), INSIDE, NOW_S + 3.7) is None
+    back = VehiclePose(NOW_S + 3.6, INSIDE.position_m, np.zeros(3))  # a fresh position too
+    assert m.assess(flying(time_s=NOW_S + 3.6), back, NOW_S + 3.7) is None
 
 
 def test_link_loss_check_switches_off_with_none() -> None:
@@ -324,6 +325,20 @@ def test_a_non_finite_pose_is_outside_the_fence_and_ends_in_its_reaction(
     event = m.assess(flying(), pose_at(*bad), NOW_S)
     assert event is not None
     assert (event.condition, event.reaction) == (SafetyCondition.FENCE_BREACH, Reaction.HOLD)
+
+
+def test_a_stale_pose_ends_in_its_own_reaction() -> None:
+    m = monitor(pose_stale_s=1.0, pose_stale_reaction="hold")
+    fresh = VehiclePose(NOW_S - 0.5, np.array([25.0, 25.0, 10.0]), np.zeros(3))
+    assert m.assess(flying(), fresh, NOW_S) is None
+    old = VehiclePose(NOW_S - 2.0, np.array([25.0, 25.0, 10.0]), np.zeros(3))
+    event = m.assess(flying(), old, NOW_S)
+    assert event is not None
+    assert (event.condition, event.reaction) == (SafetyCondition.POSE_STALE, Reaction.HOLD)
+    assert "2.0 s old" in event.message
+    assert monitor(pose_stale_s=None).assess(flying(), old, NOW_S) is None
+    with pytest.raises(FlightConfigError, match=r"safety\.pose_stale_s must be > 0"):
+        SafetyConfig(pose_stale_s=0.0)
 
 
 def test_fence_is_checked_only_while_the_companion_steers() -> None:

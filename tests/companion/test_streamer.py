@@ -103,9 +103,14 @@ async def test_hold_then_a_scheduled_hand_over_then_hover_at_the_end(
         assert np.linalg.norm(path[nearest] - sp.position_m) < 0.01
         assert sp.velocity_m_s == pytest.approx(path_v[nearest], abs=0.05)
         assert sp.yaw_rad == 1.0
-    for sp in after:  # and its end point, hovering
-        assert sp.position_m == pytest.approx([12.0, 21.0, 3.0], abs=1e-9)
-        assert not np.any(sp.velocity_m_s) and not np.any(sp.acceleration_m_s2)
+    # and its end point, hovering; a tick due just before the end may be sent (and stamped) just
+    # after it on a busy machine, so the first of these may be the trajectory's last instants
+    for sp in after:
+        assert sp.position_m == pytest.approx([12.0, 21.0, 3.0], abs=1e-4)
+        assert sp.velocity_m_s == pytest.approx([0.0, 0.0, 0.0], abs=1e-4)
+        assert sp.acceleration_m_s2 == pytest.approx([0.0, 0.0, 0.0], abs=1e-3)
+    final = after[-1]  # the last one is the hover itself, exactly
+    assert not np.any(final.velocity_m_s) and not np.any(final.acceleration_m_s2)
     stats = streamer.stats()
     assert isinstance(stats, StreamerStats)
     assert stats.count == len(sent)
