@@ -144,6 +144,12 @@ def test_a_4088_stream_flies_offboard_and_its_loss_ends_it_after_com_of_loss_t(
     recv_mode(conn, "LAND", FAIL_ACT_T_S + 2.0, texts)
     assert FAIL_ACT_T_S - 0.1 <= time.monotonic() - last - left_s <= FAIL_ACT_T_S + 0.6
     assert "Failsafe activated: no offboard signal" in texts
+    # the STATUSTEXT that names the action may trail the LAND heartbeat on a busy machine
+    deadline = time.monotonic() + 2.0
+    while "Failsafe: Land" not in texts and time.monotonic() < deadline:
+        msg = conn.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+        if msg is not None:
+            texts.append(msg.text)
     assert "Failsafe: Land" in texts
     gcs.autopilot.wait_until(lambda s: not s.armed, timeout_s=10.0, what="landed, disarmed")
 
