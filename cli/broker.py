@@ -8,6 +8,7 @@ off, and says so once.
 from __future__ import annotations
 
 import contextlib
+import getpass
 import os
 import shutil
 import socket
@@ -58,7 +59,9 @@ def private_broker(binary: str) -> Iterator[int]:
         conf = Path(tmp) / "mosquitto.conf"
         conf.write_text(
             f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
-            "log_dest none\n",
+            # mosquitto started as root switches to its own user, and a change of user clears
+            # the parent-death signal: staying the user it was started as keeps it
+            f"log_dest none\nuser {getpass.getuser()}\n",
             encoding="utf-8",
         )
         errors = Path(tmp) / "stderr"

@@ -50,7 +50,7 @@ def _python_workers(pid: int) -> set[int]:
             cmd = Path(f"/proc/{child}/cmdline").read_bytes()
         except OSError:
             continue
-        if b"multiprocessing" in cmd:
+        if b"multiprocessing" in cmd or b"mosquitto" in cmd:
             out.add(child)
     return out
 
