@@ -36,6 +36,7 @@ from companion.mqtt.commands import (
     parse_command,
 )
 from companion.mqtt.session import MqttSession
+from companion.mqtt.topics import is_topic_name
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Sequence
@@ -353,14 +354,7 @@ _RETAINED: Final = (
 
 
 def _check_full_topic(topic: object) -> None:
-    if (
-        not isinstance(topic, str)
-        or not topic
-        or topic.startswith("/")
-        or topic.endswith("/")
-        or "//" in topic
-        or any(c in topic for c in "+#\x00")
-    ):
+    if not is_topic_name(topic):
         raise ValueError(
             f"the command topic must be a topic name without '+' or '#', got {topic!r}"
         )

@@ -60,16 +60,21 @@ RETAINED_TOPICS: Final = frozenset(t for t, spec in TOPICS.items() if spec.retai
 _DEFAULT_SPEC: Final = TopicSpec(qos=0, retained=False)
 
 
+def is_topic_name(topic: object) -> bool:
+    """Whether ``topic`` is an MQTT topic name: non-empty levels, no wildcard, no NUL."""
+    return (
+        isinstance(topic, str)
+        and bool(topic)
+        and not topic.startswith("/")
+        and not topic.endswith("/")
+        and "//" not in topic
+        and not any(c in topic for c in "+#\x00")
+    )
+
+
 def check_relative_topic(topic: str) -> None:
     """Raise ``ValueError`` unless ``topic`` is a relative topic name (no wildcards)."""
-    if (
-        not isinstance(topic, str)
-        or not topic
-        or topic.startswith("/")
-        or topic.endswith("/")
-        or "//" in topic
-        or any(c in topic for c in "+#\x00")
-    ):
+    if not is_topic_name(topic):
         raise ValueError(
             f"telemetry topic must be relative, non-empty, without '+' or '#', got {topic!r}"
         )
