@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from companion.errors import CompanionError
-from companion.orphans import die_with_parent
+from companion.workers import PLANNER_NICENESS, start_worker
 from mission.experiment import PlannerKind, make_planner
 from mission.map import WeedMap
 from mission.planner import InformativePlanner
@@ -133,7 +133,7 @@ _WORKER: tuple[Planner, Field, MissionConfig] | None = None
 
 def _init_worker(config: MissionConfig, kind: str, parent_pid: int) -> None:
     global _WORKER  # noqa: PLW0603 - one planner per worker process, built once
-    die_with_parent(parent_pid)
+    start_worker(parent_pid, PLANNER_NICENESS)
     _WORKER = (make_planner(config, kind), config.field, config)
 
 

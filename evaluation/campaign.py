@@ -27,8 +27,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any, Protocol
 
-from companion.orphans import die_with_parent
 from companion.records import atomic_write
+from companion.workers import TRIAL_NICENESS, start_worker
 from evaluation.errors import EvaluationError
 from evaluation.simulate import trial_record
 from mission.config import MissionConfig, config_to_dict
@@ -344,7 +344,8 @@ class ProcessBackend:
     def run(self, runner: Runner, jobs: Sequence[TrialJob]) -> Iterator[Outcome]:
         queue = list(reversed(jobs))
         pool = ProcessPoolExecutor(self.workers, mp_context=_mp_context(),
-                                   initializer=die_with_parent, initargs=(os.getpid(),))
+                                   initializer=start_worker,
+                                   initargs=(os.getpid(), TRIAL_NICENESS))
         try:
             running: dict[Future[dict[str, Any]], TrialJob] = {}
             while queue or running:
