@@ -219,7 +219,7 @@ class VehicleLinkConfig:
 
 @dataclass(frozen=True, slots=True)
 class SetpointConfig:
-    rate_hz: float = 20.0
+    rate_hz: float = 50.0
 
     def __post_init__(self) -> None:
         lo, hi = SETPOINT_RATE_RANGE_HZ

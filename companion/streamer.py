@@ -5,8 +5,12 @@ Scheduling is by absolute deadlines: tick ``k`` is due at ``start + k / rate_hz`
 never drifts however long each tick takes. A tick that wakes after the next one was already due
 (the event loop was blocked for more than a period) sends once, for the latest due tick, and
 counts the ticks it skipped as *missed*: there are no bursts of stale setpoints after a stall.
-The jitter of a tick is its send time minus its scheduled time; on an idle loop its median is
-about 1 ms, because asyncio's selector rounds its timeout up to whole milliseconds.
+The jitter of a tick is its send time minus its scheduled time. asyncio's selector rounds its
+timeout up to whole milliseconds, so a timer alone is up to about 1 ms late (median 0.9 ms, p99
+2.4 ms at 50 Hz while the planner runs). The streamer therefore wakes ``spin_s`` (1.5 ms) early
+and waits out the rest on the clock, which takes 0.5-1.5 ms of one core per tick (3-7 % of a core
+at 50 Hz, about half that at 20 Hz); ``docs/companion-results.md`` has the figures. With an
+injected clock (virtual time in tests) there is nothing to spin on, and ``spin_s`` is 0.
 
 The per-tick work is small and allocation-light: one vectorised evaluation of the trajectory at
 one time, the fence test, one MAVLink message (``MavsdkAutopilot.send_setpoint`` does not leave
@@ -59,6 +63,8 @@ FloatArray = NDArray[np.float64]
 #: Accepted stream rates (PX4 needs more than 2 Hz to stay in offboard).
 MIN_RATE_HZ = 5.0
 MAX_RATE_HZ = 50.0
+#: How long before a tick is due the streamer wakes, to wait out the rest on the clock.
+SPIN_S = 0.0015
 #: Jitter samples kept for the statistics (about 27 minutes at 20 Hz); the maximum is over all.
 JITTER_WINDOW = 32768
 
@@ -134,6 +140,7 @@ class SetpointStreamer:
         on_error: Callable[[BaseException], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
         yaw_rad: float = 0.0,
+        spin_s: float | None = None,
     ) -> None:
         if (
             isinstance(rate_hz, bool)
@@ -158,6 +165,11 @@ class SetpointStreamer:
         self.fence = fence
         self.on_error = on_error
         self._clock = clock
+        if spin_s is None:
+            spin_s = SPIN_S if clock is time.monotonic else 0.0
+        if not (math.isfinite(spin_s) and 0.0 <= spin_s < self.period_s):
+            raise FlightConfigError(f"spin_s must be in [0, {self.period_s:g}) s, got {spin_s!r}")
+        self.spin_s = float(spin_s)
         self._yaw_rad = float(yaw_rad)
         self._source: _Source | None = None
         self._pending: _Follow | None = None
@@ -279,7 +291,8 @@ class SetpointStreamer:
         k = 0
         try:
             while not self._stop_requested:
-                delay = start + k * period - clock()
+                due_s = start + k * period
+                delay = due_s - clock() - self.spin_s
                 if delay > 0:
                     await self._sleep(delay)
                     if self._stop_requested:
@@ -289,12 +302,15 @@ class SetpointStreamer:
                 if due > k:  # woke after later ticks were due: skip them, never burst
                     self._missed += due - k
                     k = due
-                await self._tick(now, start + k * period)
+                    due_s = start + k * period
+                await self._tick(max(now, due_s), due_s)
                 k += 1
         finally:
             self._running = False
 
     async def _tick(self, now_s: float, scheduled_s: float) -> None:
+        """Make the setpoint for ``now_s`` (the scheduled time, unless the loop woke late), wait
+        out the rest of the spin until ``scheduled_s`` and send it."""
         try:
             source = self._source
             pending = self._pending
@@ -316,6 +332,10 @@ class SetpointStreamer:
             setpoint, clamped = self.fence.clamp(setpoint)
             if clamped:
                 self._clamped += 1
+            if self.spin_s:
+                clock = self._clock
+                while clock() < scheduled_s:  # the last part, at the clock's own resolution
+                    pass
             sent_s = self._clock()
             await self.autopilot.send_setpoint(setpoint)
         except asyncio.CancelledError:

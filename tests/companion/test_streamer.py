@@ -217,3 +217,40 @@ async def test_no_source_sends_nothing_and_stop_is_prompt(
     await asyncio.wait_for(task, 1.0)  # the sleep is cut short (exactly: test_streamer_virtual)
     assert streamer.stats().count == 0
     assert not streamer.running
+
+
+class _Recorder:
+    """An autopilot that keeps each setpoint with the time it was handed over."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[float, Setpoint]] = []
+
+    async def send_setpoint(self, setpoint: Setpoint) -> None:
+        self.sent.append((time.monotonic(), setpoint))
+
+
+async def test_on_the_real_clock_each_setpoint_is_for_its_tick_and_never_sent_early() -> None:
+    """The streamer wakes ``spin_s`` early and waits out the rest: no setpoint leaves before its
+    tick's time, and each is the trajectory's at that time (or later, had the loop woken late),
+    never at the earlier time it woke to spin."""
+    traj = plan_trajectory(State.at_rest([0.0, 0.0, 10.0]), [[6.0, 0.0, 10.0]])
+    recorder = _Recorder()
+    streamer = SetpointStreamer(recorder, 50.0, fence=FENCE)  # type: ignore[arg-type]
+    assert streamer.spin_s > 0
+    start = time.monotonic()
+    streamer.set_trajectory(traj, start)
+    task = asyncio.create_task(streamer.run())
+    await until(lambda: len(recorder.sent) >= 40, 10.0, "40 setpoints")
+    streamer.stop()
+    await task
+    origin = streamer._started_s
+    if streamer.stats().missed:
+        pytest.skip("the loop stalled and skipped ticks; the schedule is checked in virtual time")
+    for k, (sent_s, setpoint) in enumerate(recorder.sent):
+        due_s = origin + k * streamer.period_s
+        assert sent_s >= due_s
+        # sampled at the tick's time (or, had the loop woken late, when it woke): the trajectory
+        # moves east monotonically, so the setpoint lies between its positions at those times
+        low = traj.state_at(min(due_s - start, traj.duration_s)).position[0]
+        high = traj.state_at(min(sent_s - start, traj.duration_s)).position[0]
+        assert low - 1e-9 <= setpoint.position_m[0] <= high + 1e-9, k
