@@ -57,6 +57,7 @@ from mission.map import WeedMap, cell_entropy
 from mission.objectives import Gain, Prediction
 from mission.planner import Plan, PlanDiagnostics, measurement_times
 from mission.trajectory import DynamicLimits, State, Trajectory, TrajectoryConfig, plan_trajectory
+from mission.trajectory.plan import rest_to_rest_segment
 from mission.validate import is_int, positive_number
 
 if TYPE_CHECKING:
@@ -89,7 +90,7 @@ class RigTreeConfig:
     max_step_m: float = 8.0
     near_radius_m: float = 8.0
     prune_radius_m: float = 2.0
-    iterations: int = 190
+    iterations: int = 140
     time_limit_s: float | None = None
     prior_scan_altitude_m: float | None = 26.0
 
@@ -253,8 +254,11 @@ class RigTree:
         if float(np.linalg.norm(x_new - p.position)) < 1e-6:
             self.extensions.append(Extension(parent, True, None))
             return None
-        start = self.root_state if parent == 0 else State.at_rest(p.position)
-        edge = plan_trajectory(start, x_new[None, :], self.limits, self.trajectory)
+        root = self.root_state
+        if parent == 0 and (np.any(root.velocity) or np.any(root.acceleration)):
+            edge = plan_trajectory(root, x_new[None, :], self.limits, self.trajectory)
+        else:  # rest to rest: the closed form, the same trajectory without a solve
+            edge = rest_to_rest_segment(p.position, x_new, self.limits, self.trajectory)
         shot = self.camera_slot(p.cost_s + edge.duration_s, p.shot)
         cost = self.first_s + shot * self.period_s
         gain, block = self.measure(parent, x_new)

@@ -8,6 +8,8 @@ times until the samples are within the limits (:mod:`.timing`).
 
 from __future__ import annotations
 
+import math
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -39,7 +41,7 @@ from mission.validate import is_real
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["hold_trajectory", "plan_trajectories", "plan_trajectory"]
+__all__ = ["hold_trajectory", "plan_trajectories", "plan_trajectory", "rest_to_rest_segment"]
 
 _DEFAULT_LIMITS = DynamicLimits()
 _DEFAULT_CONFIG = TrajectoryConfig()
@@ -272,6 +274,71 @@ def _segment_peaks(
     speed = float(np.sqrt(refined_max(sq[:K]))) / duration_s
     accel = float(refined_max(np.sqrt(sq[K:]))) / duration_s**2
     return speed, accel
+
+
+@lru_cache(maxsize=16)
+def _unit_segment(
+    n_coefficients: int, derivative: int, samples_per_segment: int
+) -> tuple[NDArray[np.float64], float, float]:
+    """The rest-to-rest profile ``s(τ)`` from 0 to 1 (normalised-time coefficients ``(N,)``)
+    and its refined sampled peaks of ``s'`` and ``s''`` (speed times ``T``, acceleration times
+    ``T²``), as :func:`plan_trajectory` samples them."""
+    config = TrajectoryConfig(derivative=derivative, n_coefficients=n_coefficients,
+                              end_at_rest=True, max_stretch_iterations=0,
+                              samples_per_segment=samples_per_segment)
+    unit = plan_trajectory(State.at_rest(np.zeros(3)), [[1.0, 0.0, 0.0]], _DEFAULT_LIMITS, config)
+    time_s = float(unit.segment_times_s[0])
+    profile = np.array(unit.coefficients[0, :, 0])
+    profile.flags.writeable = False
+    return profile, unit.max_speed_m_s * time_s, unit.max_accel_m_s2 * time_s**2
+
+
+def rest_to_rest_segment(
+    start: ArrayLike,
+    end: ArrayLike,
+    limits: DynamicLimits = _DEFAULT_LIMITS,
+    config: TrajectoryConfig = _DEFAULT_CONFIG,
+) -> Trajectory:
+    """:func:`plan_trajectory` from rest at ``start`` to rest at ``end``, in closed form.
+
+    One segment at rest at both ends is one fixed profile, scaled: ``p(τ) = a + s(τ)(b - a)``,
+    with peaks ``|b - a| s'/T`` and ``|b - a| s''/T²``. So the time and the stretch are
+    arithmetic, with no solve and no sampling (RIG-tree's edges, tens of thousands per mission).
+    The result equals :func:`plan_trajectory`'s to rounding (tested to 1e-9). A configuration
+    that does not end at rest takes the general path.
+    """
+    a = np.array(start, dtype=np.float64)
+    b = np.array(end, dtype=np.float64)
+    if a.shape != (3,) or b.shape != (3,) or not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ConfigError(f"a segment needs two finite 3D points, got {start!r} and {end!r}")
+    if not isinstance(limits, DynamicLimits) or not isinstance(config, TrajectoryConfig):
+        _check_settings(State.at_rest(a), limits, config)
+    if not config.end_at_rest:
+        return plan_trajectory(State.at_rest(a), b[None, :], limits, config)
+    profile, speed_peak, accel_peak = _unit_segment(
+        config.n_coefficients, config.derivative, config.samples_per_segment
+    )
+    step = b - a
+    distance = math.sqrt(float(step @ step))
+    v, acc = limits.speed_m_s, limits.accel_m_s2  # the trapezoid of ``rest_to_rest_time_s``
+    ramp = 2.0 * math.sqrt(distance / acc) if distance < v * v / acc else distance / v + v / acc
+    time_s = max(ramp, config.min_segment_time_s)
+    speed, accel = distance * speed_peak / time_s, distance * accel_peak / time_s**2
+    worst = worst_ratio(speed, accel, limits)
+    if worst > 1.0 and config.max_stretch_iterations:
+        stretch = worst / TARGET
+        time_s, speed, accel = time_s * stretch, speed / stretch, accel / (stretch * stretch)
+    coeffs = profile[None, :, None] * step[None, None, :]
+    coeffs[0, 0] += a
+    return Trajectory(
+        coefficients=coeffs,
+        segment_times_s=np.array([time_s]),
+        vertices=np.stack([a, b]),
+        cost_derivative=config.derivative,
+        feasible=speed <= limits.speed_m_s and accel <= limits.accel_m_s2,
+        max_speed_m_s=speed,
+        max_accel_m_s2=accel,
+    )
 
 
 def hold_trajectory(position: ArrayLike, duration_s: float) -> Trajectory:

@@ -522,3 +522,25 @@ def test_types_pickle_for_process_workers() -> None:
     assert np.array_equal(again.positions([0.0, 3.0, 9.0]), tr.positions([0.0, 3.0, 9.0]))
     assert pickle.loads(pickle.dumps(start)) == start
     assert pickle.loads(pickle.dumps(TrajectoryConfig(derivative=3))) == TrajectoryConfig(3)
+
+
+def test_the_closed_form_rest_to_rest_segment_is_the_general_solution() -> None:
+    """RIG-tree's edges: the scaled profile equals the solved and stretched trajectory."""
+    from mission.trajectory.plan import rest_to_rest_segment  # noqa: PLC0415
+
+    rng = np.random.default_rng(7)
+    limits = DynamicLimits(3.0, 1.5)
+    for config in (TrajectoryConfig(), TrajectoryConfig(derivative=3, n_coefficients=8)):
+        for _ in range(300):
+            a = rng.uniform(-30.0, 30.0, 3)
+            b = a + rng.normal(0.0, float(rng.choice([0.05, 1.0, 8.0, 60.0])), 3)
+            general = plan_trajectory(State.at_rest(a), b[None, :], limits, config)
+            closed = rest_to_rest_segment(a, b, limits, config)
+            assert closed.duration_s == pytest.approx(general.duration_s, abs=1e-9)
+            t = np.linspace(0.0, general.duration_s, 40)
+            assert np.abs(closed.positions(t) - general.positions(t)).max() < 1e-9
+            assert closed.feasible == general.feasible
+            assert closed.max_speed_m_s == pytest.approx(general.max_speed_m_s, abs=1e-9)
+            assert closed.max_accel_m_s2 == pytest.approx(general.max_accel_m_s2, abs=1e-9)
+    with pytest.raises(ConfigError, match="two finite 3D points"):
+        rest_to_rest_segment([0.0, 0.0, math.nan], [1.0, 0.0, 0.0])
