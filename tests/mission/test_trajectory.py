@@ -526,7 +526,7 @@ def test_types_pickle_for_process_workers() -> None:
 
 def test_the_closed_form_rest_to_rest_segment_is_the_general_solution() -> None:
     """RIG-tree's edges: the scaled profile equals the solved and stretched trajectory."""
-    from mission.trajectory.plan import rest_to_rest_segment  # noqa: PLC0415
+    from mission.trajectory.plan import rest_to_rest_segment
 
     rng = np.random.default_rng(7)
     limits = DynamicLimits(3.0, 1.5)
