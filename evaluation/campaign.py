@@ -34,7 +34,7 @@ from evaluation.simulate import trial_record
 from mission.config import MissionConfig, config_to_dict
 from mission.experiment import PlannerKind, make_planner, run_trial
 from mission.lawnmower import LawnmowerStart
-from mission.objectives import Objective
+from mission.objectives import LabelPrediction, Objective
 from mission.planner import Optimizer
 
 if TYPE_CHECKING:
@@ -98,6 +98,9 @@ VARIANTS: dict[str, Variant] = {
     for v in (
         Variant("ipp", "ipp", Objective.TIME_VARYING, Optimizer.GLOBAL,
                 "informative planner: time-varying objective, global CMA-ES (the paper's)"),
+        Variant("ipp-expected", "ipp", Objective.TIME_VARYING, Optimizer.GLOBAL,
+                "noise-aware planner: as ipp, measurements predicted in expectation over the "
+                "sensor's labels", (("planner", "prediction", LabelPrediction.EXPECTED),)),
         Variant("ipp-information", "ipp", Objective.INFORMATION, Optimizer.GLOBAL,
                 "information objective, global CMA-ES"),
         Variant("ipp-classification", "ipp", Objective.CLASSIFICATION, Optimizer.GLOBAL,

@@ -31,11 +31,13 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Gain",
+    "LabelPrediction",
     "Objective",
     "Prediction",
     "choose_objective",
     "predicted_path_gain",
     "warm_up",
+    "warm_up_expected",
 ]
 
 
@@ -45,6 +47,14 @@ class Objective(StrEnum):
     INFORMATION = "information"
     CLASSIFICATION = "classification"
     TIME_VARYING = "time-varying"
+
+
+class LabelPrediction(StrEnum):
+    """How the planner predicts the labels of a planned measurement: by maximum likelihood (the
+    paper's) or in expectation over the sensor's label distribution (noise-aware)."""
+
+    MAXIMUM_LIKELIHOOD = "maximum-likelihood"
+    EXPECTED = "expected"
 
 
 class Gain(StrEnum):
@@ -176,8 +186,31 @@ class Prediction:
         n_after = np.count_nonzero((after > lo) & (after < hi))
         return float(n_before - n_after)
 
-    def point_gains(self, points: NDArray[np.float64], gain: Gain) -> NDArray[np.float64]:
-        """``measure(p, gain, apply=False)`` for each of ``points`` (``(n, 3)``), bit for bit.
+    def expected_path_gain(
+        self, positions: NDArray[np.float64], gain: Gain, compiled: bool = True
+    ) -> float:
+        """The noise-aware counterpart of :meth:`path_gain`: the gain of measurements at
+        ``positions`` in expectation over the labels the sensor model may return (see
+        :mod:`mission.expected_gain`), without copying or changing anything."""
+        from mission import expected_gain
+
+        kernel = expected_gain.expected_gain_kernel if compiled else None
+        if kernel is None:
+            kernel = expected_gain.expected_gain_python
+        pos = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1, 3)
+        nodes, weights = _quadrature()
+        return float(kernel(
+            self.log_odds, pos, *_kernel_arguments(self.wmap.field, self.sensor),
+            gain is Gain.INFORMATION, self.wmap.nonweed_log_odds, self.wmap.weed_log_odds,
+            nodes, weights,
+        ))
+
+    def point_gains(
+        self, points: NDArray[np.float64], gain: Gain, expected: bool = False
+    ) -> NDArray[np.float64]:
+        """``measure(p, gain, apply=False)`` for each of ``points`` (``(n, 3)``), bit for bit;
+        with ``expected``, each point's gain in expectation over its labels instead (the one
+        measurement's case of :meth:`expected_path_gain`, exact).
 
         Points at one altitude share the predicted "after" map, which is computed once over
         their windows' bounding box; each point then costs two sums over its window, taken in
@@ -197,12 +230,24 @@ class Prediction:
             y1, x1 = int(w[:, 1].max()), int(w[:, 3].max())
             before = self.log_odds[y0:y1, x0:x1]
             inc_w, inc_nw = self.sensor.log_odds_increments(altitude)
-            after = before + np.where(before > 0.0, inc_w, inc_nw)
-            if gain is Gain.INFORMATION:
-                h_after = cell_entropy(after)
+            if expected:
+                tp, fp = self.sensor.probabilities(altitude)
+                p0 = 1.0 / (1.0 + np.exp(-before))
+                p_label_w = p0 * tp + (1.0 - p0) * fp
+                up, down = before + inc_w, before + inc_nw
+                if gain is Gain.INFORMATION:
+                    h_after = p_label_w * cell_entropy(up) + (1.0 - p_label_w) * cell_entropy(down)
+                else:
+                    band = ((before > lo) & (before < hi)).astype(np.float64)
+                    band_after = (p_label_w * ((up > lo) & (up < hi))
+                                  + (1.0 - p_label_w) * ((down > lo) & (down < hi)))
             else:
-                unclassified = (before > lo) & (before < hi)
-                unclassified_after = (after > lo) & (after < hi)
+                after = before + np.where(before > 0.0, inc_w, inc_nw)
+                if gain is Gain.INFORMATION:
+                    h_after = cell_entropy(after)
+                else:
+                    unclassified = (before > lo) & (before < hi)
+                    unclassified_after = (after > lo) & (after < hi)
             for j, (iy0, iy1, ix0, ix1) in zip(group.tolist(), w.tolist(), strict=True):
                 sl = slice(iy0, iy1), slice(ix0, ix1)
                 local = slice(iy0 - y0, iy1 - y0), slice(ix0 - x0, ix1 - x0)
@@ -210,6 +255,8 @@ class Prediction:
                     out[index[j]] = float(
                         self.entropy[sl].sum() - np.ascontiguousarray(h_after[local]).sum()
                     )
+                elif expected:
+                    out[index[j]] = float(band[local].sum() - band_after[local].sum())
                 else:
                     out[index[j]] = float(
                         np.count_nonzero(unclassified[local])
@@ -225,6 +272,23 @@ def warm_up(field: Field, sensor: SensorModel) -> None:
     if kernel is not None:
         log_odds = np.zeros((1, 1), dtype=np.float64)
         kernel(log_odds, np.zeros((0, 3), dtype=np.float64), *_kernel_arguments(field, sensor))
+
+
+def warm_up_expected(field: Field, sensor: SensorModel) -> None:
+    """:func:`warm_up` for :meth:`Prediction.expected_path_gain`'s kernel."""
+    from mission.expected_gain import expected_gain_kernel
+
+    if expected_gain_kernel is not None:
+        nodes, weights = _quadrature()
+        expected_gain_kernel(np.zeros((1, 1), dtype=np.float64), np.zeros((0, 3)),
+                             *_kernel_arguments(field, sensor), True, -1.0, 1.0, nodes, weights)
+
+
+@cache
+def _quadrature() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    from mission.expected_gain import quadrature
+
+    return quadrature()
 
 
 @cache

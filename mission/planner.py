@@ -36,7 +36,15 @@ import numpy as np
 from mission.cmaes import BoxedCmaEs
 from mission.errors import ConfigError
 from mission.lattice import LatticeConfig, build_lattice
-from mission.objectives import Gain, Objective, Prediction, choose_objective, warm_up
+from mission.objectives import (
+    Gain,
+    LabelPrediction,
+    Objective,
+    Prediction,
+    choose_objective,
+    warm_up,
+    warm_up_expected,
+)
 from mission.trajectory import (
     DynamicLimits,
     State,
@@ -131,6 +139,12 @@ class PlannerConfig:
     that clock): CMA-ES stops before a generation that would not finish in time and the best
     trajectory found so far is returned, the greedy start at worst. ``None`` (the default):
     CMA-ES runs until its iteration limit or convergence, so a seed always gives the same plan.
+
+    ``prediction``: how CMA-ES scores a candidate path's measurements: ``maximum-likelihood``
+    (the paper's: each cell seen the way it leans) or ``expected`` (noise-aware: in expectation
+    over the labels the sensor model may return, :mod:`mission.expected_gain`). With
+    ``expected`` the greedy start also scores each lattice point by its expected gain; the points
+    it has chosen are applied to its working map by maximum likelihood.
     """
 
     horizon: int = 5
@@ -140,6 +154,7 @@ class PlannerConfig:
     cma: CmaConfig = field(default_factory=CmaConfig)
     time_varying_fallback: bool = True
     time_limit_s: float | None = None
+    prediction: LabelPrediction = LabelPrediction.MAXIMUM_LIKELIHOOD
 
     def __post_init__(self) -> None:
         if self.time_limit_s is not None and not (
@@ -170,6 +185,13 @@ class PlannerConfig:
             allowed = ", ".join(o.value for o in Objective)
             raise ConfigError(
                 f"planner.objective must be one of {allowed}; got {self.objective!r}"
+            ) from None
+        try:
+            object.__setattr__(self, "prediction", LabelPrediction(self.prediction))
+        except ValueError:
+            allowed = ", ".join(o.value for o in LabelPrediction)
+            raise ConfigError(
+                f"planner.prediction must be one of {allowed}; got {self.prediction!r}"
             ) from None
         try:
             object.__setattr__(self, "optimizer", Optimizer(self.optimizer))
@@ -257,6 +279,8 @@ class InformativePlanner:
         # The imports and the kernel's compilation (or cache load) cost seconds: pay them here,
         # when the planner is built, rather than in the first replan.
         warm_up(field, sensor)
+        if self.config.prediction is LabelPrediction.EXPECTED:
+            warm_up_expected(field, sensor)
         if self.config.optimizer is not Optimizer.NONE:
             import cma  # noqa: F401
         self._lower = np.array([0.0, 0.0, self.lattice_config.min_altitude_m])
@@ -385,7 +409,8 @@ class InformativePlanner:
     ) -> NDArray[np.float64]:
         """Each lattice point's predicted gain per second of travel (-inf where it gains
         nothing)."""
-        values = work.point_gains(self.lattice, gain)
+        expected = self.config.prediction is LabelPrediction.EXPECTED
+        values = work.point_gains(self.lattice, gain, expected)
         score: NDArray[np.float64] = np.where(
             values > 0.0, values / np.maximum(travel, min_time), -np.inf
         )
@@ -427,9 +452,13 @@ class InformativePlanner:
         trajs = plan_trajectories(state, batch, self.limits, self.trajectory_config)
         period = self.sensor.period_s
         values = np.empty(len(trajs), dtype=np.float64)
+        expected = self.config.prediction is LabelPrediction.EXPECTED
         for i, traj in enumerate(trajs):
             times = measurement_times(traj.duration_s, period, first_measurement_s, remaining_s)
-            total = base.path_gain(traj.positions(times), gain)
+            if expected:
+                total = base.expected_path_gain(traj.positions(times), gain)
+            else:
+                total = base.path_gain(traj.positions(times), gain)
             values[i] = -total / max(traj.duration_s, period)
         return values, trajs
 

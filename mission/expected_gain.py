@@ -1,0 +1,240 @@
+"""Noise-aware prediction: a path's gain in expectation over the labels the sensor may return.
+
+The paper's planner predicts each measurement by maximum likelihood (every cell with ``p > 0.5``
+seen as weed), so a measurement always moves a cell further the way it already leans: it never
+meets the label noise that makes a high, wide image worth less than it looks. Here the labels are
+random, as the sensor model says. A cell with prior log-odds ``L0`` (``p0 = σ(L0)``) observed by
+measurements ``i = 1 … k`` of the path, with ``TP_i = P(w | weed)`` and ``FP_i = P(w | non-weed)``
+at their altitudes, ends at ``L0 + Σ x_i`` with ``x_i = log(TP_i / FP_i)`` for a weed label and
+``log((1 - TP_i) / (1 - FP_i))`` otherwise. The labels are independent given the cell's class,
+and the class is weed with probability ``p0``, so a label sequence ``z`` has probability
+``p0 Π P(z_i | w) + (1 - p0) Π P(z_i | nw)``. The expected gain of the path is, per cell,
+
+- information: ``H(L0) - E[H(L0 + Σ x_i)]``, the mutual information between the cell's class
+  and its ``k`` labels;
+- classification: ``1{L0 unclassified} - P(L0 + Σ x_i unclassified)``.
+
+For ``k <= EXACT_MAX`` the ``2^k`` label sequences are enumerated (exact). With more, the
+``ENUMERATED_WITH_REST`` looks that move the cell most are enumerated and the sum of the others,
+given the class, is taken as normal with its exact mean and variance: integrated by
+``QUADRATURE_NODES``-point Gauss-Hermite quadrature for the entropy, by the normal distribution
+function for the classification band (``tests/mission/test_expected_gain.py`` measures the error
+against Monte Carlo).
+
+Positions, footprints and the clipping of the curves are those of :mod:`mission.gain_kernel`.
+The function below is plain Python on arrays and is the reference; numba compiles it to
+:data:`expected_gain_kernel` (``None`` without numba, and then the reference runs, slowly).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+__all__ = ["EXACT_MAX", "QUADRATURE_NODES", "expected_gain_kernel", "expected_gain_python",
+           "quadrature"]
+
+#: Label sequences are enumerated for cells seen at most this many times by one path.
+EXACT_MAX = 8
+#: Cells seen more often: the looks enumerated, the rest integrated as normal given the class.
+ENUMERATED_WITH_REST = 6
+#: Gauss-Hermite nodes of that integral.
+QUADRATURE_NODES = 8
+
+
+def quadrature() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Gauss-Hermite nodes and weights for ``E[f(N(0, 1))] = Σ w f(√2 t)`` (weights sum to 1)."""
+    nodes, weights = np.polynomial.hermite.hermgauss(QUADRATURE_NODES)
+    return np.sqrt(2.0) * nodes, weights / math.sqrt(math.pi)
+
+
+def _entropy(value: float) -> float:
+    a = abs(value)
+    e = math.exp(-a)
+    return math.log1p(e) + a * e / (1.0 + e)
+
+
+def _score(value: float, information: bool, lo: float, hi: float) -> float:
+    """Entropy of a cell at ``value`` (information) or 1 if it is unclassified."""
+    if information:
+        return _entropy(value)
+    return 1.0 if lo < value < hi else 0.0
+
+
+def _band(mean: float, sd: float, lo: float, hi: float) -> float:
+    """``P(lo < N(mean, sd²) < hi)``."""
+    if sd <= 0.0:
+        return 1.0 if lo < mean < hi else 0.0
+    scale = sd * math.sqrt(2.0)
+    return 0.5 * (math.erf((hi - mean) / scale) - math.erf((lo - mean) / scale))
+
+
+def _expect(mean: float, sd: float, information: bool, lo: float, hi: float,
+            nodes: NDArray[np.float64], weights: NDArray[np.float64]) -> float:
+    """``E[score(N(mean, sd²))]``: quadrature for the entropy, the band's probability exactly."""
+    if not information:
+        return _band(mean, sd, lo, hi)
+    out = 0.0
+    for q in range(nodes.shape[0]):
+        out += weights[q] * _entropy(mean + sd * nodes[q])
+    return out
+
+
+def expected_gain_python(
+    log_odds: NDArray[np.float64],
+    positions: NDArray[np.float64],
+    tan_x: float,
+    tan_y: float,
+    resolution_m: float,
+    coef_w: NDArray[np.float64],
+    coef_nw: NDArray[np.float64],
+    max_altitude_m: float,
+    p_eps: float,
+    information: bool,
+    lo: float,
+    hi: float,
+    nodes: NDArray[np.float64],
+    weights: NDArray[np.float64],
+) -> float:
+    """The expected gain (see the module notes) of measurements at ``positions`` ``(k, 3)`` on
+    the map ``log_odds``: nats (``information``) or cells leaving the unclassified band
+    ``(lo, hi)``."""
+    ny, nx = log_odds.shape
+    k = positions.shape[0]
+    windows = np.empty((k, 4), dtype=np.int64)
+    tp = np.empty(k, dtype=np.float64)
+    fp = np.empty(k, dtype=np.float64)
+    n = 0
+    y0, y1, x0, x1 = ny, 0, nx, 0
+    for m in range(k):
+        x = positions[m, 0]
+        y = positions[m, 1]
+        altitude = positions[m, 2]
+        if not (altitude > 0.0 and altitude <= max_altitude_m):
+            continue
+        half_x = altitude * tan_x
+        half_y = altitude * tan_y
+        ix0 = max(0, math.ceil((x - half_x) / resolution_m - 0.5))
+        ix1 = min(nx, math.floor((x + half_x) / resolution_m - 0.5) + 1)
+        iy0 = max(0, math.ceil((y - half_y) / resolution_m - 0.5))
+        iy1 = min(ny, math.floor((y + half_y) / resolution_m - 0.5) + 1)
+        if ix1 <= ix0 or iy1 <= iy0:
+            continue
+        p_w = 0.0
+        for c in coef_w:
+            p_w = p_w * altitude + c
+        p_nw = 0.0
+        for c in coef_nw:
+            p_nw = p_nw * altitude + c
+        tp[n] = min(max(p_w, 0.5), 1.0 - p_eps)
+        fp[n] = min(max(p_nw, p_eps), 0.5)
+        windows[n, 0] = iy0
+        windows[n, 1] = iy1
+        windows[n, 2] = ix0
+        windows[n, 3] = ix1
+        n += 1
+        y0 = min(y0, iy0)
+        y1 = max(y1, iy1)
+        x0 = min(x0, ix0)
+        x1 = max(x1, ix1)
+    if n == 0:
+        return 0.0
+    inc_w = np.empty(n, dtype=np.float64)
+    inc_nw = np.empty(n, dtype=np.float64)
+    for m in range(n):
+        inc_w[m] = math.log(tp[m] / fp[m])
+        inc_nw[m] = math.log((1.0 - tp[m]) / (1.0 - fp[m]))
+    spread = np.empty(n, dtype=np.float64)  # the variance a look adds, under a 50:50 prior
+    for m in range(n):
+        d = inc_w[m] - inc_nw[m]
+        q = 0.5 * (tp[m] + fp[m])
+        spread[m] = q * (1.0 - q) * d * d
+    seen = np.empty(n, dtype=np.int64)
+    size = 1 << EXACT_MAX
+    sums = np.empty(size, dtype=np.float64)
+    like_w = np.empty(size, dtype=np.float64)
+    like_nw = np.empty(size, dtype=np.float64)
+    total = 0.0
+    for iy in range(y0, y1):
+        for ix in range(x0, x1):
+            count = 0
+            for m in range(n):
+                if windows[m, 0] <= iy < windows[m, 1] and windows[m, 2] <= ix < windows[m, 3]:
+                    seen[count] = m
+                    count += 1
+            if count == 0:
+                continue
+            start = log_odds[iy, ix]
+            p0 = 1.0 / (1.0 + math.exp(-start))
+            before = _score(start, information, lo, hi)
+            exact = count if count <= EXACT_MAX else ENUMERATED_WITH_REST
+            if count > exact:  # enumerate the looks that move the cell most, at the front
+                for j in range(exact):
+                    best = j
+                    for r in range(j + 1, count):
+                        if spread[seen[r]] > spread[seen[best]]:
+                            best = r
+                    seen[j], seen[best] = seen[best], seen[j]
+            mean_w = mean_nw = var_w = var_nw = 0.0
+            for j in range(exact, count):  # the rest: normal given each class
+                m = seen[j]
+                d = inc_w[m] - inc_nw[m]
+                mean_w += inc_nw[m] + tp[m] * d
+                mean_nw += inc_nw[m] + fp[m] * d
+                var_w += tp[m] * (1.0 - tp[m]) * d * d
+                var_nw += fp[m] * (1.0 - fp[m]) * d * d
+            sd_w = math.sqrt(var_w)
+            sd_nw = math.sqrt(var_nw)
+            sums[0] = start
+            like_w[0] = 1.0
+            like_nw[0] = 1.0
+            atoms = 1
+            for j in range(exact):
+                m = seen[j]
+                for a in range(atoms):  # atom a splits into a (label w) and a + atoms (nw)
+                    sums[a + atoms] = sums[a] + inc_nw[m]
+                    like_w[a + atoms] = like_w[a] * (1.0 - tp[m])
+                    like_nw[a + atoms] = like_nw[a] * (1.0 - fp[m])
+                    sums[a] += inc_w[m]
+                    like_w[a] *= tp[m]
+                    like_nw[a] *= fp[m]
+                atoms *= 2
+            after = 0.0
+            for a in range(atoms):
+                if count == exact:
+                    after += (p0 * like_w[a] + (1.0 - p0) * like_nw[a]) * _score(
+                        sums[a], information, lo, hi)
+                else:
+                    after += p0 * like_w[a] * _expect(
+                        sums[a] + mean_w, sd_w, information, lo, hi, nodes, weights)
+                    after += (1.0 - p0) * like_nw[a] * _expect(
+                        sums[a] + mean_nw, sd_nw, information, lo, hi, nodes, weights)
+            total += before - after
+    return total
+
+
+Kernel = Callable[..., float]
+
+
+def _compile() -> Kernel | None:
+    try:
+        import numba
+    except ImportError:
+        return None
+    jit = numba.njit(cache=True, nogil=True)
+    globals()["_entropy"] = jit(_entropy)
+    globals()["_score"] = jit(_score)
+    globals()["_band"] = jit(_band)
+    globals()["_expect"] = jit(_expect)
+    compiled: Kernel = jit(expected_gain_python)
+    return compiled
+
+
+#: The compiled kernel (the arguments of :func:`expected_gain_python`), or ``None`` without numba.
+expected_gain_kernel = _compile()
