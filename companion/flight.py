@@ -39,8 +39,10 @@ from companion.errors import CameraError, CompanionError, VehicleError
 from companion.reactions import (
     WORKER_CLOSE_S,
     SurveyEnded,
+    check_setpoint_errors,
     end_reaction,
     execute_reaction,
+    refuse_invalid_plan,
     unless_aborted,
 )
 from companion.replanner import (
@@ -331,6 +333,7 @@ class Flight:
 
     def _swap(self, plan: Plan, start_s: float) -> None:
         traj = plan.trajectory
+        refuse_invalid_plan(self.fence, traj, self.config.safety)
         self.streamer.set_trajectory(traj, start_s)
         self._current = (traj, start_s)
         self.summary.replans += 1
@@ -495,6 +498,7 @@ class Flight:
             event = self.safety.assess(self.autopilot.status(), self.autopilot.pose(), now)
             if event is not None:
                 raise SurveyEnded(f"{event.condition.value}: {event.message}", event.reaction)
+            check_setpoint_errors(self.streamer, self.config.safety)
             await asyncio.sleep(0.1)
 
     # --- ending ----------------------------------------------------------------------------

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -19,6 +20,9 @@ from companion.errors import FlightConfigError
 from companion.interfaces import Setpoint
 from mission.field import Field
 from mission.validate import finite_number
+
+if TYPE_CHECKING:
+    from mission.trajectory import Trajectory
 
 __all__ = ["DEFAULT_FIELD_POLYGON_XY_M", "FENCE_TOLERANCE_M", "NEAR_BAND_M", "Geofence"]
 
@@ -205,6 +209,31 @@ class Geofence:
             return False
         return self.distance_outside_m(p) <= tolerance_m
 
+    def trajectory_problem(self, trajectory: Trajectory, step_s: float = 0.1) -> str | None:
+        """Why ``trajectory`` must not be flown, or ``None``: sampled every ``step_s`` (and at
+        its end), every position, velocity and acceleration must be finite and every position
+        inside the fence (its altitude band included), or no further outside than the start."""
+        duration = trajectory.duration_s
+        if not (math.isfinite(duration) and duration >= 0.0):
+            return f"its duration is {duration!r} s"
+        times = np.append(np.arange(0.0, duration, step_s), duration)
+        positions, velocities, accelerations = trajectory.sample(times)
+        for name, values in (("position", positions), ("velocity", velocities),
+                             ("acceleration", accelerations)):
+            bad = ~np.isfinite(values).all(axis=1)
+            if bad.any():
+                return f"its {name} is not finite at t = {times[int(np.argmax(bad))]:.1f} s"
+        # A plan from a vehicle outside the fence (a take-off beside the field) may start out
+        # there; it must not go any further out than it starts.
+        allowed = max(FENCE_TOLERANCE_M, self.distance_outside_m(positions[0]) + FENCE_TOLERANCE_M)
+        for t, position in zip(times.tolist(), positions, strict=True):
+            outside = self.distance_outside_m(position)
+            if outside > allowed:
+                x, y, z = (float(v) for v in position)
+                return (f"at t = {t:.1f} s it is at ({x:.1f}, {y:.1f}, {z:.1f}) m, {outside:.1f} m "
+                        "outside the fence")
+        return None
+
     def clamp(self, setpoint: Setpoint) -> tuple[Setpoint, bool]:
         """The setpoint moved into the fence, and whether it had to be moved.
 
@@ -222,6 +251,13 @@ class Geofence:
         p = np.asarray(setpoint.position_m, dtype=np.float64)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError(f"setpoint position must be 3 finite numbers, got {p!r}")
+        for name, value in (("velocity", setpoint.velocity_m_s),
+                            ("acceleration", setpoint.acceleration_m_s2)):
+            v = np.asarray(value, dtype=np.float64)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"setpoint {name} must be 3 finite numbers, got {v!r}")
+        if not math.isfinite(setpoint.yaw_rad):
+            raise ValueError(f"setpoint yaw must be finite, got {setpoint.yaw_rad!r}")
         x, y, z = float(p[0]), float(p[1]), float(p[2])
         normal: tuple[float, float] | None = None
         if not self._inside_polygon(x, y):

@@ -24,10 +24,14 @@ from companion.safety import Reaction
 if TYPE_CHECKING:
     from collections.abc import Awaitable, Callable, Coroutine
 
+    from companion.geofence import Geofence
     from companion.interfaces import Autopilot
+    from companion.safety import SafetyConfig
+    from companion.streamer import SetpointStreamer
+    from mission.trajectory import Trajectory
 
-__all__ = ["CONFIRM_S", "MODE_OF", "WORKER_CLOSE_S", "SurveyEnded", "end_reaction",
-           "execute_reaction", "unless_aborted"]
+__all__ = ["CONFIRM_S", "MODE_OF", "WORKER_CLOSE_S", "SurveyEnded", "check_setpoint_errors",
+           "end_reaction", "execute_reaction", "refuse_invalid_plan", "unless_aborted"]
 
 T = TypeVar("T")
 
@@ -46,6 +50,24 @@ class SurveyEnded(Exception):  # noqa: N818 - a signal that ends the task group,
         super().__init__(reason)
         self.reason = reason
         self.reaction = reaction
+
+
+def refuse_invalid_plan(fence: Geofence, trajectory: Trajectory, safety: SafetyConfig) -> None:
+    """Raise ``SurveyEnded`` (``safety.invalid_plan_reaction``) unless every sample of
+    ``trajectory`` is finite and inside ``fence``: a bad plan is never handed to the streamer."""
+    problem = fence.trajectory_problem(trajectory)
+    if problem is not None:
+        raise SurveyEnded(f"invalid_plan: the planned trajectory is not flown: {problem}",
+                          safety.invalid_plan_reaction)
+
+
+def check_setpoint_errors(streamer: SetpointStreamer, safety: SafetyConfig) -> None:
+    """Raise ``SurveyEnded`` once ``safety.setpoint_error_limit`` setpoints in a row could not be
+    made or sent: repeated streamer errors are a fault, not a counter."""
+    errors = streamer.errors_in_row
+    if errors >= safety.setpoint_error_limit:
+        raise SurveyEnded(f"setpoint_fault: {errors} setpoints in a row not sent "
+                          f"(last: {streamer.last_error})", safety.invalid_plan_reaction)
 
 
 def end_reaction(action: EndAction) -> Reaction:

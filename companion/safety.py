@@ -62,6 +62,8 @@ class SafetyCondition(enum.Enum):
     MODE_CHANGED = "mode_changed"
     LINK_LOST = "link_lost"
     POSE_STALE = "pose_stale"
+    INVALID_PLAN = "invalid_plan"
+    SETPOINT_FAULT = "setpoint_fault"
     BATTERY_CRITICAL = "battery_critical"
     FENCE_BREACH = "fence_breach"
     BATTERY_LOW = "battery_low"
@@ -105,6 +107,10 @@ class SafetyConfig:
       long, or MAVSDK reports the system disconnected; ``None`` switches it off;
     - ``pose_stale_s`` -> ``pose_stale_reaction`` (3 s -> RETURN): the newest position is older
       than that although other telemetry still arrives; ``None`` switches it off;
+    - ``invalid_plan_reaction`` (RETURN): a planned trajectory with a non-finite sample or a
+      point outside the fence is never flown; ``setpoint_error_limit`` (10, at 50 Hz 0.2 s)
+      setpoints in a row that cannot be made or sent (a non-finite value, a dead link) are a
+      fault with the same reaction;
     - ``max_field_distance_m`` (> 0): before arming, every corner of the field must be this close
       to the vehicle and to its home (``companion.preflight``).
 
@@ -127,6 +133,8 @@ class SafetyConfig:
     link_loss_reaction: Reaction = Reaction.RETURN
     pose_stale_s: float | None = 3.0
     pose_stale_reaction: Reaction = Reaction.RETURN
+    invalid_plan_reaction: Reaction = Reaction.RETURN
+    setpoint_error_limit: int = 10
     max_field_distance_m: float = 500.0
 
     def __post_init__(self) -> None:
@@ -157,6 +165,7 @@ class SafetyConfig:
             "critical_battery_reaction",
             "link_loss_reaction",
             "pose_stale_reaction",
+            "invalid_plan_reaction",
         ):
             object.__setattr__(self, key, _reaction(key, getattr(self, key)))
         low = _optional_fraction("low_battery_fraction", self.low_battery_fraction)
@@ -178,6 +187,10 @@ class SafetyConfig:
                 raise FlightConfigError(
                     f"safety.pose_stale_s must be > 0 s or none (off), got {stale}"
                 )
+        limit = self.setpoint_error_limit
+        if isinstance(limit, bool) or not isinstance(limit, int) or not 1 <= limit <= 1000:
+            raise FlightConfigError(
+                f"safety.setpoint_error_limit must be an integer in [1, 1000], got {limit!r}")
         if self.fence_polygon_xy_m is not None:
             Geofence(self.fence_polygon_xy_m, margin, low_alt, high_alt)  # validates the polygon
             object.__setattr__(

@@ -182,6 +182,7 @@ class SetpointStreamer:
         self._count = 0
         self._missed = 0
         self._errors = 0
+        self._errors_in_row = 0
         self._clamped = 0
         self._idle = 0
         self._first_send_s = 0.0
@@ -253,6 +254,11 @@ class SetpointStreamer:
     @property
     def last_error(self) -> BaseException | None:
         return self._last_error
+
+    @property
+    def errors_in_row(self) -> int:
+        """Ticks in a row whose setpoint could not be made or sent (0 after a good one)."""
+        return self._errors_in_row
 
     @property
     def running(self) -> bool:
@@ -347,6 +353,7 @@ class SetpointStreamer:
         self._last = setpoint
 
     def _record(self, sent_s: float, jitter_s: float) -> None:
+        self._errors_in_row = 0
         if self._count == 0:
             self._first_send_s = sent_s
         self._last_send_s = sent_s
@@ -357,6 +364,7 @@ class SetpointStreamer:
 
     def _report(self, exc: BaseException) -> None:
         self._errors += 1
+        self._errors_in_row += 1
         self._last_error = exc
         callback = self.on_error
         if callback is None:

@@ -21,6 +21,7 @@ these tests.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -42,6 +43,7 @@ from companion.replanner import PlannerError, PlanRequest
 from mission.camera import CameraIntrinsics, CameraMount, project_ground_to_pixels
 from mission.experiment import make_planner
 from mission.map import WeedMap
+from mission.trajectory import Trajectory
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Mapping
@@ -458,18 +460,36 @@ class FakeClassifier:
         )
 
 
+def corrupted(trajectory: Trajectory, how: str) -> Trajectory:
+    """``trajectory`` with NaN coefficients in its last segment ("nan") or moved 100 m east."""
+    coefficients = np.array(trajectory.coefficients)
+    if how == "nan":
+        coefficients[-1, 1:, 0] = np.nan
+    else:
+        coefficients[:, 0, 0] += 100.0
+    return Trajectory(coefficients=coefficients,
+                      segment_times_s=np.array(trajectory.segment_times_s),
+                      vertices=np.array(trajectory.vertices),
+                      cost_derivative=trajectory.cost_derivative, feasible=trajectory.feasible,
+                      max_speed_m_s=trajectory.max_speed_m_s,
+                      max_accel_m_s2=trajectory.max_accel_m_s2)
+
+
 class InlinePlanner:
     """The real planner, run in the loop's thread; each plan takes ``planning_time_s`` of virtual
     time. Faults by the 1-based call number: ``fail_on`` raises ``PlannerError``, ``overrun_on``
     takes longer than the deadline (``PlannerError`` "overran", like the worker process),
     ``late_on`` answers that many virtual seconds after the deadline check (a plan that comes
-    back after its hand-over)."""
+    back after its hand-over), ``corrupt_on`` returns a trajectory with a NaN in it ("nan") or
+    moved 100 m east, out of the fence ("outside")."""
 
     def __init__(self, config: MissionConfig, kind: str = "ipp", *,
                  planning_time_s: float = 0.5, fail_on: frozenset[int] = frozenset(),
                  overrun_on: frozenset[int] = frozenset(),
-                 late_on: Mapping[int, float] | None = None) -> None:
+                 late_on: Mapping[int, float] | None = None,
+                 corrupt_on: Mapping[int, str] | None = None) -> None:
         self.config = config
+        self.corrupt_on = dict(corrupt_on or {})
         self.kind = kind
         self.planning_time_s = planning_time_s
         self.fail_on = fail_on
@@ -504,6 +524,9 @@ class InlinePlanner:
             raise PlannerError(f"planner overran its {timeout_s:.1f} s deadline") from None
         if n in self.late_on:
             await asyncio.sleep(self.late_on[n])
+        if n in self.corrupt_on and plan is not None:
+            plan = dataclasses.replace(plan, trajectory=corrupted(plan.trajectory,
+                                                                  self.corrupt_on[n]))
         return plan, took
 
     async def close(self) -> None:

@@ -30,7 +30,7 @@ def test_example_flight_file_loads() -> None:
 
 def test_minimal_flight_file_takes_the_defaults() -> None:
     config = flight_config_from_dict({"field": FIELD})
-    assert config.mission.budget_s == 300.0 and config.setpoints.rate_hz == 20.0
+    assert config.mission.budget_s == 300.0 and config.setpoints.rate_hz == 50.0
     assert config.planning.planner.horizon == 5
 
 

@@ -19,10 +19,12 @@ import numpy as np
 import pytest
 
 from companion.config import FlightConfig, flight_config_from_dict, merge_tables
-from companion.errors import RecordsError
+from companion.errors import RecordsError, VehicleError
 from companion.flight import Flight
+from companion.geofence import Geofence
 from companion.records import MissionRecords, load_checkpoint, read_events
 from companion.summary import COMPLETED_OUTCOMES, FlightSummary, records_status
+from mission.trajectory import State, hold_trajectory, plan_trajectory
 from tests.companion.fakes import (
     FakeAutopilot,
     FakeCamera,
@@ -30,6 +32,7 @@ from tests.companion.fakes import (
     FakeTelemetry,
     InlinePlanner,
     VehicleModel,
+    corrupted,
 )
 from tests.virtual_time import run_virtual
 from tests.waiting import await_until
@@ -194,7 +197,7 @@ def test_a_survey_takes_off_plans_captures_spends_its_budget_returns_and_lands(
     # The stream ran at its configured rate the whole survey (virtual time: exactly), within the
     # fence, and nothing else was sent after the survey ended.
     assert rig.results["setpoints"]["count"] >= 20 * (BUDGET_S - 1)
-    assert 19.9 <= rig.results["setpoints"]["rate_hz"] <= 20.1
+    assert 49.9 <= rig.results["setpoints"]["rate_hz"] <= 50.1
     fence = rig.flight.fence
     assert all(fence.contains(sp.position_m) for _, sp in ap.setpoints)
     ended = next(e["time_s"] for e in rig.events if e["type"] == "survey_ended")
@@ -502,3 +505,69 @@ def test_a_pause_longer_than_its_limit_ends_the_survey(tmp_path: Path) -> None:
     paused = next(e for e in rig.events if e["type"] == "paused")
     ended = next(e for e in rig.events if e["type"] == "survey_ended")
     assert 120.0 < ended["time_s"] - paused["time_s"] < 121.0
+
+
+# --- invalid plans and setpoints -----------------------------------------------------------
+
+
+@pytest.mark.parametrize(("how", "problem"),
+                         [("nan", "not finite"), ("outside", "outside the fence")])
+def test_an_invalid_plan_is_never_flown_and_ends_in_its_reaction(
+    tmp_path: Path, how: str, problem: str
+) -> None:
+    rig = fly(tmp_path, planner={"corrupt_on": {3: how}})
+    s, ap = rig.summary, rig.autopilot
+    assert s is not None and s.outcome.startswith("invalid_plan"), s
+    assert problem in s.outcome
+    assert s.reaction == "return" and ap.command_names()[-1] == "return_to_launch"
+    assert all(np.isfinite(sp.position_m).all() and rig.flight.fence.contains(sp.position_m)
+               for _, sp in ap.setpoints)
+    assert not ap.in_air and ap.horizontal_distance_m(HOME_XY_M) < 0.5
+
+
+def test_the_invalid_plan_reaction_is_configurable(tmp_path: Path) -> None:
+    rig = fly(tmp_path, planner={"corrupt_on": {2: "nan"}},
+              user={"safety": {"invalid_plan_reaction": "land"}})
+    assert rig.summary is not None and rig.summary.outcome.startswith("invalid_plan")
+    assert rig.summary.reaction == "land" and rig.autopilot.command_names()[-1] == "land"
+
+
+def test_a_nan_setpoint_is_never_sent_and_repeated_ones_are_a_fault(tmp_path: Path) -> None:
+    async def inject(rig: Rig) -> None:
+        await surveying(rig)
+        good = rig.flight.streamer.last_setpoint
+        assert good is not None
+        # a trajectory that slipped past the plan check: every setpoint made from it is NaN
+        nan = corrupted(hold_trajectory(good.position_m, 30.0), "nan")
+        rig.flight.streamer.set_trajectory(nan, asyncio.get_running_loop().time())
+
+    rig = fly(tmp_path, inject)
+    s, ap = rig.summary, rig.autopilot
+    assert s is not None and s.outcome.startswith("setpoint_fault"), s
+    in_row = int(s.outcome.split(": ")[1].split()[0])
+    assert 10 <= in_row <= 20 and "finite" in s.outcome  # the limit, found within 0.1 s
+    assert s.reaction == "return" and ap.command_names()[-1] == "return_to_launch"
+    assert all(np.isfinite(sp.position_m).all() for _, sp in ap.setpoints)
+    assert not ap.in_air
+
+
+def test_a_setpoint_link_that_keeps_failing_is_a_fault(tmp_path: Path) -> None:
+    async def inject(rig: Rig) -> None:
+        await surveying(rig)
+        with fault.patch.object(rig.autopilot, "send_setpoint",
+                               side_effect=VehicleError("send_setpoint: injected")):
+            await asyncio.sleep(5.0)
+
+    rig = fly(tmp_path, inject)
+    assert rig.summary is not None and rig.summary.outcome.startswith("setpoint_fault")
+    assert "injected" in rig.summary.outcome and rig.summary.reaction == "return"
+
+
+def test_a_plan_may_start_outside_the_fence_but_not_go_further_out() -> None:
+    fence = Geofence(((0.0, 0.0), (20.0, 0.0), (20.0, 20.0), (0.0, 20.0)), 2.0, 2.0, 30.0)
+    inward = plan_trajectory(State.at_rest([-6.0, 10.0, 6.0]), [[10.0, 10.0, 6.0]])
+    assert fence.trajectory_problem(inward) is None
+    outward = plan_trajectory(State.at_rest([-6.0, 10.0, 6.0]), [[-12.0, 10.0, 6.0]])
+    assert "outside the fence" in str(fence.trajectory_problem(outward))
+    too_high = plan_trajectory(State.at_rest([10.0, 10.0, 6.0]), [[10.0, 10.0, 40.0]])
+    assert "outside the fence" in str(fence.trajectory_problem(too_high))
