@@ -18,7 +18,7 @@ import os
 import secrets
 from pathlib import Path
 
-__all__ = ["DEFAULT_MODE", "atomic_write", "fsync_dir", "write_all"]
+__all__ = ["DEFAULT_MODE", "SpaceReserve", "atomic_write", "fsync_dir", "write_all"]
 
 #: The mode of a new file before the umask, as ``open()`` gives it.
 DEFAULT_MODE = 0o666
@@ -78,3 +78,25 @@ def atomic_write(path: str | Path, data: bytes, *, mode: int = DEFAULT_MODE) -> 
         raise
     fsync_dir(target.parent)
     return target
+
+
+class SpaceReserve:
+    """A file of ``size`` zero bytes at ``path``, kept so that its room can be given back when
+    the disk is full (to write one last file that matters). Made on creation if there is room
+    (``held`` says whether it was)."""
+
+    def __init__(self, path: Path, size: int, mode: int = DEFAULT_MODE) -> None:
+        self.path = path
+        try:
+            atomic_write(path, bytes(size), mode=mode)
+            self.held = True
+        except OSError:
+            self.held = False  # already too full: nothing held back
+
+    def release(self) -> bool:
+        """Delete the file; whether there was one to give back."""
+        held, self.held = self.held, False
+        if held:
+            with contextlib.suppress(OSError):
+                self.path.unlink()
+        return held

@@ -1,8 +1,12 @@
 """The event log ``events.jsonl``: an append-only file of one JSON object per line.
 
-:class:`EventLog` appends each line with one ``write`` and fsyncs it before returning, so a crash
-loses nothing that was logged. After a failed append (a full disk may leave part of a line) the
-next line starts on a fresh line, so the torn one stays isolated; :func:`read_events` skips it.
+:class:`EventLog` appends each line with one ``write`` before returning, so a crash of the
+process loses nothing that was logged (the kernel holds the data). The ``fsync`` that makes it
+survive a power cut, which takes milliseconds to tens of milliseconds on an SD card, runs in a
+syncer thread of the log's own, woken by each append: the event loop that streams setpoints
+never waits for the disk. A failed ``fsync`` is raised by the next append. After a failed
+append (a full disk may leave part of a line) the next line starts on a fresh line, so the torn
+one stays isolated; :func:`read_events` skips it.
 The writer is not locked: its owner serialises appends and ``close``.
 """
 
@@ -12,6 +16,7 @@ import contextlib
 import errno
 import json
 import os
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -32,18 +37,39 @@ class EventLog:
             path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, mode
         )
         self._torn = False
+        self._sync_error: OSError | None = None
+        self._dirty = threading.Event()
+        self._stopping = False
+        self.syncs = 0
         try:
             fsync_dir(path.parent)
         except OSError:
             self.close()
             raise
+        self._syncer = threading.Thread(target=self._sync_loop, name="events-fsync", daemon=True)
+        self._syncer.start()
+
+    def _sync_loop(self) -> None:
+        while True:
+            self._dirty.wait()
+            self._dirty.clear()
+            fd = self._fd
+            if fd is not None:
+                try:
+                    os.fsync(fd)
+                    self.syncs += 1
+                except OSError as exc:
+                    self._sync_error = exc
+            if self._stopping:
+                return
 
     @property
     def closed(self) -> bool:
         return self._fd is None
 
     def append(self, line: bytes) -> None:
-        """Append ``line`` (ending in a newline) and fsync it; ``EBADF`` once closed."""
+        """Append ``line`` (ending in a newline) and have the syncer fsync it; ``EBADF`` once
+        closed; a failed fsync since the last append is raised here (the line is written)."""
         fd = self._fd
         if fd is None:
             raise OSError(errno.EBADF, "the log is closed")
@@ -51,16 +77,27 @@ class EventLog:
             line = b"\n" + line  # start after whatever a failed write left behind
         try:
             write_all(fd, line)
-            os.fsync(fd)
         except OSError:
             self._torn = True
             raise
         self._torn = False
+        self._dirty.set()
+        error, self._sync_error = self._sync_error, None
+        if error is not None:
+            raise error
 
-    def close(self) -> None:
-        """Close the file (further appends raise ``EBADF``); closing twice is harmless."""
+    def close(self, timeout_s: float = 5.0) -> None:
+        """fsync what is written, then close the file (further appends raise ``EBADF``);
+        closing twice is harmless. Waits at most ``timeout_s`` for the syncer."""
+        syncer = getattr(self, "_syncer", None)
+        if syncer is not None and syncer.is_alive():
+            self._stopping = True
+            self._dirty.set()
+            syncer.join(timeout_s)
         fd, self._fd = self._fd, None
         if fd is not None:
+            with contextlib.suppress(OSError):
+                os.fsync(fd)
             with contextlib.suppress(OSError):
                 os.close(fd)
 

@@ -64,6 +64,11 @@ _FIGURES: Final[tuple[tuple[str, str, str], ...]] = (
     ("status", "", "running, completed, aborted or failed (running after the process is gone: "
                    "it died)"),
     ("reason", "", "why an abnormal end happened"),
+    ("pid", "", "the process that writes these records; a running summary whose process is "
+                "gone, or whose updated_utc is much older than heartbeat_s, is from a run that "
+                "died"),
+    ("heartbeat_s", "s", "a running summary is rewritten (updated_utc) at least this often "
+                         "while measurements come in"),
     ("duration_s", "s", "time the records were open (companion clock), from creation to the "
                         "last summary"),
     ("mission_time_s", "s", "survey time at the latest checkpoint or the end, pauses excluded"),

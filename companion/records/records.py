@@ -11,22 +11,24 @@ end ("completed"), or by a partial one on an abnormal end ("aborted", "failed");
 Crash safety: every file but the event log is replaced atomically (write a temporary file in the
 same directory, fsync it, ``os.replace`` it over the old one, fsync the directory), so a reader
 sees the old version or the new one, never half of either. The event log is append-only; each
-line goes out in one ``write`` call and is fsync'd before ``event`` returns, so a crash loses
-nothing that was logged. A line torn by a full disk is isolated (the next line starts on a fresh
-line) and :func:`~companion.records.events.read_events` skips it.
+line goes out in one ``write`` call before ``event`` returns, so a crash of the process loses
+nothing that was logged; the log's own thread fsyncs it at once (against a power cut), so the
+event loop never waits for the disk. A line torn by a full disk is isolated (the next line
+starts on a fresh line) and :func:`~companion.records.events.read_events` skips it.
 
 The atomic write is :mod:`companion.records.atomic`, the event log :mod:`companion.records.events`,
 the map checkpoints :mod:`companion.records.checkpoint`, the weed targets :mod:`mission.targets`.
 Failures: a write that fails (disk full, permissions) raises :class:`~companion.errors.RecordsError`
 naming the file, counts in ``errors`` (and the summary), and leaves the other records working:
-frames failing never stops checkpoints or the event log. The methods are synchronous (they fsync)
-and thread-safe, so the flight can run them in a worker thread off the event loop.
+frames failing never stops checkpoints or the event log. The other methods are synchronous (they
+fsync) and thread-safe, so the flight runs them in a worker thread off the event loop.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import os
 import re
 import threading
 import time
@@ -39,7 +41,7 @@ import numpy as np
 from companion.errors import RecordsError
 from companion.jsonable import encode_json, jsonable, utc_iso
 from companion.mqtt import event_payload, map_png
-from companion.records.atomic import atomic_write
+from companion.records.atomic import SpaceReserve, atomic_write
 from companion.records.checkpoint import RECORDS_FORMAT_VERSION, checkpoint_npz
 from companion.records.events import EventLog, read_events
 from companion.records.frames import frame_png, frame_sidecar
@@ -70,6 +72,12 @@ __all__ = ["MissionRecords"]
 _MISSION_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 _MAX_ERROR_MESSAGES = 20
 _FILE_MODE = 0o644
+#: A file of this many zero bytes is kept while the records are open, and given up to let the
+#: last ``summary.json`` be written on a disk the flight has filled.
+RESERVE_BYTES = 32 * 1024
+RESERVE_NAME = ".summary-reserve"
+#: A running ``summary.json`` is refreshed at most this often (with the checkpoints).
+HEARTBEAT_S = 5.0
 
 
 # --- the mission directory --------------------------------------------------------------------
@@ -118,6 +126,7 @@ class MissionRecords:
         started = wall_clock()
         self.started_utc = utc_iso(started)
         self._started_s = clock()
+        self._beat_s = self._started_s
         self._lock = threading.Lock()  # counters and summary state
         self._events_lock = threading.Lock()
         self._checkpoint_lock = threading.Lock()
@@ -173,6 +182,7 @@ class MissionRecords:
         except RecordsError:
             self.close()
             raise
+        self._reserve = SpaceReserve(self.path / RESERVE_NAME, RESERVE_BYTES, _FILE_MODE)
 
     # --- the public writers -------------------------------------------------------------------
 
@@ -199,7 +209,8 @@ class MissionRecords:
         time_s: float | None = None,
         fields: Mapping[str, Any] | None = None,
     ) -> dict[str, Any]:
-        """Append an event to ``events.jsonl`` (fsync'd before returning) and return it: the
+        """Append an event to ``events.jsonl`` (written before returning, fsync'd by the log's
+        thread) and return it: the
         object the flight publishes on the ``events`` topic, numbered by ``seq``."""
         event_time_s = self._clock() if time_s is None else time_s
         with self._events_lock:
@@ -256,7 +267,19 @@ class MissionRecords:
             self._measurements = measurements
         self._progress.add((mission_time_s, weed_map.entropy(), weed_map.classification_rate(),
                             measurements))
+        self.heartbeat()
         return self.checkpoint_path
+
+    def heartbeat(self) -> None:
+        """Refresh the running ``summary.json`` (``updated_utc``, counts) if it is older than
+        ``HEARTBEAT_S``: a reader tells a crashed run (``running``, its ``pid`` gone or its
+        ``updated_utc`` stale) from one still going. A failed refresh is counted, not raised."""
+        now = self._clock()
+        if self._status != "running" or now - self._beat_s < HEARTBEAT_S:
+            return
+        self._beat_s = now
+        with contextlib.suppress(RecordsError):
+            self._write_summary()
 
     def save_frame(
         self,
@@ -435,6 +458,7 @@ class MissionRecords:
                 self._write_summary()
             except RecordsError as exc:
                 failures.append(exc)
+            self._reserve.release()  # the summary is final: its room is not needed
         if failures:
             raise RecordsError(
                 f"{len(failures)} record(s) could not be written: "
@@ -480,6 +504,15 @@ class MissionRecords:
                 dict(self._results))
 
     def _write_summary(self) -> None:
+        try:
+            self._write_summary_once()
+        except RecordsError:
+            reserve = getattr(self, "_reserve", None)  # none yet for the first summary
+            if reserve is None or not reserve.release():
+                raise
+            self._write_summary_once()  # in the room the reserve gave back
+
+    def _write_summary_once(self) -> None:
         with self._lock:
             summary = {
                 "version": RECORDS_FORMAT_VERSION,
@@ -491,6 +524,8 @@ class MissionRecords:
                 "started_utc": self.started_utc,
                 "ended_utc": self._ended_utc,
                 "updated_utc": utc_iso(self._wall_clock()),
+                "pid": os.getpid(),
+                "heartbeat_s": HEARTBEAT_S,
                 "duration_s": round(self._clock() - self._started_s, 3),
                 "mission_time_s": self._mission_time_s,
                 "measurements": self._measurements,

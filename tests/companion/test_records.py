@@ -333,7 +333,47 @@ def test_a_full_disk_then_space_again_loses_only_what_failed(tmp_path: Path) -> 
     assert sum(1 for line in lines if line.strip()) == 3  # a, the torn half of b, c
     assert load_checkpoint(rec.checkpoint_path)[1].measurements == 1
     assert json.loads(rec.summary_path.read_text())["status"] == "running"
-    assert rec.errors == 13
+    assert rec.errors == 14  # the summary twice: again in the room its reserve gave back
+
+
+def test_the_last_summary_is_written_in_the_room_reserved_for_it(tmp_path: Path) -> None:
+    """A disk the flight fills up: every product fails, and the summary still gets written,
+    with the true status, because the records gave up their reserve for it."""
+    rec = records(tmp_path)
+    wmap = two_cluster_map()
+    reserve = rec.path / ".summary-reserve"
+    assert reserve.stat().st_size == 32 * 1024
+    real_write = os.write
+
+    def full_disk(fd: int, data: Any) -> int:
+        if reserve.exists():  # no room until the reserve is given back
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_write(fd, data)
+
+    with mock.patch("os.write", side_effect=full_disk), pytest.raises(RecordsError,
+                                                                       match="record"):
+        rec.finish(wmap, mission_time_s=2.0, measurements=2)
+    summary = json.loads(rec.summary_path.read_text())
+    assert summary["status"] == "completed" and summary["errors"] >= 1
+    assert summary["pid"] == os.getpid() and summary["heartbeat_s"] == 5.0
+    assert not reserve.exists()
+
+
+def test_a_running_summary_beats_with_the_checkpoints(tmp_path: Path) -> None:
+    now = [0.0]
+    rec = MissionRecords(tmp_path / "records", "beat", config={}, frame=FRAME,
+                         clock=lambda: now[0])
+    wmap = two_cluster_map()
+    first = json.loads(rec.summary_path.read_text())
+    now[0] = 2.0
+    rec.checkpoint(wmap, mission_time_s=2.0, measurements=1)
+    assert json.loads(rec.summary_path.read_text())["measurements"] == first["measurements"]
+    now[0] = 6.0  # more than HEARTBEAT_S after the last summary
+    rec.checkpoint(wmap, mission_time_s=6.0, measurements=2)
+    beat = json.loads(rec.summary_path.read_text())
+    assert beat["status"] == "running" and beat["measurements"] == 2
+    assert beat["duration_s"] == 6.0
+    rec.close()
 
 
 def test_permission_denied_names_the_path(tmp_path: Path) -> None:
@@ -468,3 +508,31 @@ def test_final_png_is_a_png_with_its_geometry(tmp_path: Path) -> None:
     assert data.startswith(b"\x89PNG\r\n\x1a\n")
     assert b"tEXt" in set(_iter_png_chunks(data))
     assert Image.open(io.BytesIO(data)).text["width_m"] == "20.0"
+
+
+def test_event_log_fsyncs_in_its_own_thread_not_the_callers(tmp_path: Path) -> None:
+    """The flight logs events from the event loop that streams setpoints: the append returns
+    after the write, and the fsync happens in the log's syncer thread."""
+    import threading
+    import time
+
+    from companion.records.events import EventLog
+
+    who: list[str] = []
+    real_fsync = os.fsync
+
+    def fsync(fd: int) -> None:
+        who.append(threading.current_thread().name)
+        real_fsync(fd)
+
+    log = EventLog(tmp_path / "events.jsonl", mode=0o644)
+    with mock.patch("os.fsync", side_effect=fsync):
+        for n in range(20):
+            log.append(b'{"n": %d}\n' % n)
+        deadline = time.monotonic() + 10.0
+        while log.syncs == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        log.close()
+    assert log.syncs >= 1
+    assert set(who[:-1]) == {"events-fsync"}  # the last one: close's own, on the caller
+    assert len(read_events(tmp_path / "events.jsonl")) == 20
