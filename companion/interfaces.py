@@ -67,6 +67,8 @@ class VehicleStatus:
     armable: bool = False
     battery_remaining: float | None = None  # fraction 0..1
     time_s: float = 0.0
+    # when each stream's latest usable sample arrived: (name, companion time s), by name
+    stream_times_s: tuple[tuple[str, float], ...] = ()
 
 
 @dataclass(frozen=True, slots=True)

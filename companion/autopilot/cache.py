@@ -93,6 +93,7 @@ class TelemetryCache:
         self.connected = False
         self.health: HealthFlags | None = None
         self.last_update_s = 0.0
+        self._stream_times_s: dict[str, float] = {}
         self._status_texts: deque[tuple[float, str]] = deque(maxlen=status_text_keep)
 
     # --- the reference ------------------------------------------------------------------------
@@ -173,6 +174,15 @@ class TelemetryCache:
         """A status text the vehicle sent at ``time_s`` (the newest ``status_text_keep`` kept)."""
         self._status_texts.append((time_s, text))
 
+    def note_stream(self, name: str, time_s: float) -> None:
+        """A usable sample of stream ``name`` arrived at ``time_s`` (a dropped one is not
+        noted: a stream of non-finite positions is as stale as a silent one)."""
+        self._stream_times_s[name] = time_s
+
+    def stream_ages_s(self, now_s: float) -> dict[str, float]:
+        """Seconds since the latest usable sample of each stream that has had one."""
+        return {name: now_s - t for name, t in sorted(self._stream_times_s.items())}
+
     def note_update(self, time_s: float) -> None:
         """A sample from the vehicle arrived at ``time_s``: the link is alive."""
         self.last_update_s = time_s
@@ -198,6 +208,7 @@ class TelemetryCache:
             armable=health.armable,
             battery_remaining=self.battery_remaining,
             time_s=self.last_update_s,
+            stream_times_s=tuple(sorted(self._stream_times_s.items())),
         )
 
     def pose(self) -> VehiclePose | None:

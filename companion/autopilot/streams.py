@@ -77,7 +77,9 @@ class TelemetryStreams:
     def start(self, telemetry: Any, system: Any) -> None:
         """Start one task per stream (named ``mavsdk-<stream>``)."""
         tel = telemetry
-        streams: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
+        streams: list[
+            tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], bool | None]]
+        ] = [
             ("position_velocity_ned", tel.subscribe_position_velocity_ned, self._on_local),
             ("position", tel.subscribe_position, self._on_position),
             ("attitude_euler", tel.subscribe_attitude_euler, self._on_attitude),
@@ -129,15 +131,17 @@ class TelemetryStreams:
         self,
         name: str,
         subscribe: Callable[[], AsyncIterator[Any]],
-        handler: Callable[[Any], None],
+        handler: Callable[[Any], bool | None],
     ) -> None:
         try:
             async for value in subscribe():
                 try:
-                    handler(value)
+                    usable = handler(value)
                 except Exception:  # a bad sample must not end the stream
                     self._logger.exception("telemetry %s: cannot use sample %r", name, value)
                     continue
+                if usable is not False:  # a dropped sample (not finite) does not freshen it
+                    self._cache.note_stream(name, time.monotonic())
                 self._touch(from_vehicle=name != "connection")
         except asyncio.CancelledError:
             raise
@@ -158,9 +162,9 @@ class TelemetryStreams:
 
     # --- one handler per stream ---------------------------------------------------------------
 
-    def _on_local(self, pv: Any) -> None:
+    def _on_local(self, pv: Any) -> bool:
         t = self._stamp()
-        self._cache.update_kinematics(
+        return self._cache.update_kinematics(
             t,
             [pv.position.north_m, pv.position.east_m, pv.position.down_m],
             [pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s],
@@ -169,16 +173,17 @@ class TelemetryStreams:
     def _on_position(self, position: Any) -> None:
         self._cache.update_relative_altitude(_as_float(position.relative_altitude_m))
 
-    def _on_attitude(self, euler: Any) -> None:
+    def _on_attitude(self, euler: Any) -> bool:
         values = (euler.roll_deg, euler.pitch_deg, euler.yaw_deg)
         if not all(math.isfinite(v) for v in values):
-            return
+            return False
         t = self._stamp()
         roll, pitch, yaw = (math.radians(v) for v in values)
-        self._cache.update_attitude(t, roll, pitch, yaw)
+        return self._cache.update_attitude(t, roll, pitch, yaw)
 
-    def _on_battery(self, battery: Any) -> None:
+    def _on_battery(self, battery: Any) -> bool:
         self._cache.update_battery(_as_float(battery.remaining_percent))
+        return self._cache.battery_remaining is not None
 
     def _on_flight_mode(self, mode: Any) -> None:
         self._cache.flight_mode = str(getattr(mode, "name", mode))

@@ -67,7 +67,10 @@ def state_payload(
 ) -> dict[str, Any]:
     """Topic ``state``: the vehicle's status and pose (field frame, and geodetic with ``frame``).
 
-    Fields without a pose (before the first position estimate) are ``None``.
+    Fields without a pose (before the first position estimate) are ``None``. ``stream_ages_s``:
+    seconds since the latest usable sample of each telemetry stream (position_velocity_ned,
+    attitude_euler, battery, flight_mode and armed from the heartbeat, ...); a stream of
+    non-finite samples ages as a silent one does.
     """
     position = velocity = geodetic = None
     roll = pitch = yaw = pose_time = None
@@ -86,6 +89,7 @@ def state_payload(
         "in_air": status.in_air,
         "mode": status.flight_mode,
         "battery_remaining": status.battery_remaining,
+        "stream_ages_s": {name: round(time_s - t, 3) for name, t in status.stream_times_s},
         "pose_time_s": pose_time,
         "position_m": position,
         "lat_deg": None if geodetic is None else geodetic[0],

@@ -525,3 +525,14 @@ def test_describe_names_the_last_values_seen() -> None:
     assert "altitude above home 3.26 m, battery 80%" in text
     assert "health: global position NOT ok, local position ok, home NOT ok, armable yes" in text
     assert "home known, connected, latest telemetry 2.0 s ago" in text
+
+
+def test_each_stream_has_its_age_and_a_dropped_sample_does_not_freshen_it() -> None:
+    from companion.autopilot.cache import TelemetryCache  # noqa: PLC0415
+    from mission.frames import FieldFrame, Geodetic  # noqa: PLC0415
+
+    cache = TelemetryCache(FieldFrame(Geodetic(50.0, 7.0, 60.0)))
+    cache.note_stream("battery", 1.0)
+    cache.note_stream("position_velocity_ned", 2.0)
+    assert cache.stream_ages_s(5.0) == {"battery": 4.0, "position_velocity_ned": 3.0}
+    assert dict(cache.status().stream_times_s) == {"battery": 1.0, "position_velocity_ned": 2.0}
