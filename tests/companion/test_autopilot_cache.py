@@ -528,8 +528,8 @@ def test_describe_names_the_last_values_seen() -> None:
 
 
 def test_each_stream_has_its_age_and_a_dropped_sample_does_not_freshen_it() -> None:
-    from companion.autopilot.cache import TelemetryCache  # noqa: PLC0415
-    from mission.frames import FieldFrame, Geodetic  # noqa: PLC0415
+    from companion.autopilot.cache import TelemetryCache
+    from mission.frames import FieldFrame, Geodetic
 
     cache = TelemetryCache(FieldFrame(Geodetic(50.0, 7.0, 60.0)))
     cache.note_stream("battery", 1.0)
