@@ -39,10 +39,12 @@ from companion.errors import CameraError, CompanionError, VehicleError
 from companion.reactions import (
     WORKER_CLOSE_S,
     SurveyEnded,
+    check_budget_and_pause,
     check_setpoint_errors,
     end_reaction,
     execute_reaction,
     refuse_invalid_plan,
+    taken_over,
     unless_aborted,
 )
 from companion.replanner import (
@@ -109,17 +111,11 @@ class Flight:
     ) -> None:
         from companion.mapper import Mapper
 
-        self.config = config
-        self.autopilot = autopilot
-        self.camera = camera
-        self.classifier = classifier
-        self.telemetry = telemetry
-        self.records = records
-        self.frame = field_frame
+        self.config, self.autopilot, self.camera = config, autopilot, camera
+        self.classifier, self.telemetry, self.records = classifier, telemetry, records
+        self.frame, self.clock = field_frame, clock
+        self.on_progress, self.truth = on_progress, truth
         self.field: Field = config.planning.field
-        self.clock = clock
-        self.on_progress = on_progress
-        self.truth = truth
         # A survey resumed after a restart starts from its last checkpoint, with the mission
         # time it had already spent (``spent_s``) counted against the budget.
         self.map = initial_map.copy() if initial_map is not None else WeedMap(
@@ -191,11 +187,14 @@ class Flight:
             self._resumed.set()
             self._event("resumed")
 
-    async def _start_step(self, step: Coroutine[Any, Any, T], phase: str) -> T:
-        """One step before the survey's tasks run, ended at once by an abort
-        (:func:`companion.reactions.unless_aborted`)."""
+    async def _start_step(self, step: Coroutine[Any, Any, T], phase: str,
+                          modes: frozenset[str] | None = None) -> T:
+        """One step before the survey's tasks run, ended at once by an abort, and, with
+        ``modes``, by a flight mode outside them and the mode at its start (the pilot took over)
+        or a disarm (:func:`companion.reactions.unless_aborted`)."""
+        watch = None if modes is None else taken_over(self.autopilot, modes)
         return await unless_aborted(step, phase, self._controls, self.autopilot,
-                                    self.config.mission.end_action, self._event)
+                                    self.config.mission.end_action, self._event, watch)
 
     # --- the whole flight ----------------------------------------------------------------------
 
@@ -205,9 +204,12 @@ class Flight:
         cfg = self.config
         ap = self.autopilot
         self._event("flight_started", vehicle=getattr(ap, "url", cfg.vehicle.url))
-        await ap.wait_ready(cfg.vehicle.ready_timeout_s)
+        try:
+            await self._start_step(ap.wait_ready(cfg.vehicle.ready_timeout_s), "pre-arm")
+            await self._start_step(self.worker.start(), "planner start")
+        except SurveyEnded as ended:  # aborted on the ground: nothing to make safe
+            return await self._ended_before_survey(ended)
         self._event("vehicle_ready")
-        await self.worker.start()
         self.summary.entropy_start = self.summary.entropy_end = self.map.entropy()
         status = ap.status()
         try:
@@ -217,7 +219,8 @@ class Flight:
                 await self._start_step(ap.arm(), "arm")
                 self._event("armed")
                 await self._start_step(ap.takeoff(cfg.mission.takeoff_altitude_m,
-                                                  cfg.vehicle.takeoff_timeout_s), "take-off")
+                                                  cfg.vehicle.takeoff_timeout_s), "take-off",
+                                       frozenset({"TAKEOFF", "HOLD"}))
                 self._event("took_off", altitude_m=cfg.mission.takeoff_altitude_m)
         except SurveyEnded as ended:  # stopped while arming or taking off
             return await self._ended_before_survey(ended)
@@ -265,11 +268,14 @@ class Flight:
         self._next_capture = self._survey_start
         self._event("survey_started", position_m=pose.position_m.tolist())
         start = State.at_rest(np.asarray(pose.position_m, dtype=np.float64))
-        plan = await self._start_step(self._request(start, self.spent_s), "first plan")
+        plan = await self._start_step(self._request(start, self.spent_s), "first plan",
+                                      frozenset({"HOLD"}))
         if plan is None:
             return "nothing left to learn", end_reaction(self.config.mission.end_action)
+        refuse_invalid_plan(self.fence, plan.trajectory, self.config.safety)  # before offboard
         first = setpoint_at(plan.trajectory, 0.0)
-        await self._start_step(ap.start_offboard(self.fence.clamp(first)[0]), "offboard start")
+        await self._start_step(ap.start_offboard(self.fence.clamp(first)[0]), "offboard start",
+                               frozenset({"HOLD", "OFFBOARD"}))
         now = self.clock()
         self._swap(plan, now)
         self._event("offboard_started")
@@ -489,12 +495,8 @@ class Flight:
             while not self._controls.empty():
                 self._apply_control(*self._controls.get_nowait())
             now = self.clock()
-            if self.elapsed_s(now) >= budget:
-                raise SurveyEnded("budget spent", end_reaction(self.config.mission.end_action))
-            limit = self.config.mission.max_pause_s
-            if self._paused_since is not None and now - self._paused_since > limit:
-                raise SurveyEnded(f"paused longer than mission.max_pause_s = {limit:g} s",
-                                  end_reaction(self.config.mission.end_action))
+            check_budget_and_pause(self.config.mission, self.elapsed_s(now), budget,
+                                   None if self._paused_since is None else now - self._paused_since)
             event = self.safety.assess(self.autopilot.status(), self.autopilot.pose(), now)
             if event is not None:
                 raise SurveyEnded(f"{event.condition.value}: {event.message}", event.reaction)
@@ -522,10 +524,8 @@ class Flight:
 
     def _finish(self) -> FlightSummary:
         s = self.summary
-        s.entropy_end = self.map.entropy()
-        s.classification_rate_end = self.map.classification_rate()
-        if self.truth is not None and self.truth.any():
-            s.tag_recall = float((self.map.weeds() & self.truth).sum() / self.truth.sum())
+        s.final_map(self.map.entropy(), self.map.classification_rate(), self.map.weeds(),
+                    self.truth)
         self._event("flight_finished", outcome=s.outcome)
         status = records_status(s.outcome)
         try:

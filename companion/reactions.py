@@ -24,16 +24,22 @@ from companion.safety import Reaction
 if TYPE_CHECKING:
     from collections.abc import Awaitable, Callable, Coroutine
 
+    from companion.config import MissionSection
     from companion.geofence import Geofence
     from companion.interfaces import Autopilot
     from companion.safety import SafetyConfig
     from companion.streamer import SetpointStreamer
     from mission.trajectory import Trajectory
 
-__all__ = ["CONFIRM_S", "MODE_OF", "WORKER_CLOSE_S", "SurveyEnded", "check_setpoint_errors",
-           "end_reaction", "execute_reaction", "refuse_invalid_plan", "unless_aborted"]
+__all__ = ["CONFIRM_S", "MODE_OF", "WORKER_CLOSE_S", "SurveyEnded", "check_budget_and_pause",
+           "check_setpoint_errors",
+           "end_reaction", "execute_reaction", "refuse_invalid_plan", "taken_over",
+           "unless_aborted"]
 
 T = TypeVar("T")
+
+#: How often a step before the survey looks whether someone else took the vehicle over.
+WATCH_S = 0.1
 
 #: How long telemetry may take to show the commanded mode when the command's answer was lost.
 CONFIRM_S = 2.0
@@ -61,6 +67,18 @@ def refuse_invalid_plan(fence: Geofence, trajectory: Trajectory, safety: SafetyC
                           safety.invalid_plan_reaction)
 
 
+def check_budget_and_pause(mission: MissionSection, elapsed_s: float, budget_s: float,
+                           paused_for_s: float | None) -> None:
+    """Raise ``SurveyEnded`` with the end action once the budget is spent, or a pause has lasted
+    longer than ``mission.max_pause_s``."""
+    if elapsed_s >= budget_s:
+        raise SurveyEnded("budget spent", end_reaction(mission.end_action))
+    limit = mission.max_pause_s
+    if paused_for_s is not None and paused_for_s > limit:
+        raise SurveyEnded(f"paused longer than mission.max_pause_s = {limit:g} s",
+                          end_reaction(mission.end_action))
+
+
 def check_setpoint_errors(streamer: SetpointStreamer, safety: SafetyConfig) -> None:
     """Raise ``SurveyEnded`` once ``safety.setpoint_error_limit`` setpoints in a row could not be
     made or sent: repeated streamer errors are a fault, not a counter."""
@@ -68,6 +86,26 @@ def check_setpoint_errors(streamer: SetpointStreamer, safety: SafetyConfig) -> N
     if errors >= safety.setpoint_error_limit:
         raise SurveyEnded(f"setpoint_fault: {errors} setpoints in a row not sent "
                           f"(last: {streamer.last_error})", safety.invalid_plan_reaction)
+
+
+def taken_over(autopilot: Autopilot, modes: frozenset[str]) -> Callable[[], SurveyEnded | None]:
+    """A ``watch`` for :func:`unless_aborted`: RELEASE once the flight mode is neither one of
+    ``modes`` nor the one the step started in, or the vehicle armed at the start is disarmed
+    (the pilot, or the autopilot's failsafe, has the vehicle: the companion must not fight it)."""
+    start = autopilot.status()
+    allowed = modes | {start.flight_mode}
+
+    def watch() -> SurveyEnded | None:
+        status = autopilot.status()
+        if start.armed and not status.armed:
+            return SurveyEnded("disarmed: the vehicle was disarmed before the survey began",
+                               Reaction.RELEASE)
+        if status.flight_mode not in allowed:
+            return SurveyEnded(f"mode_changed: flight mode is {status.flight_mode}: someone else "
+                               "has control; the companion hands it back", Reaction.RELEASE)
+        return None
+
+    return watch
 
 
 def end_reaction(action: EndAction) -> Reaction:
@@ -136,17 +174,29 @@ async def unless_aborted(
     autopilot: Autopilot,
     end_action: EndAction,
     event: Callable[..., Any],
+    watch: Callable[[], SurveyEnded | None] | None = None,
 ) -> T:
     """Run one step before the survey's tasks (arm, take-off, first plan, offboard start) while
     watching ``controls``: an abort cancels the step at once and raises ``SurveyEnded`` with the
     reaction (the end action in the air, land an armed vehicle on the ground, else release).
-    Pause and resume are put back for the survey."""
+    Pause and resume are put back for the survey. ``watch``, polled every 0.1 s, returns the
+    ``SurveyEnded`` of a vehicle that someone else has taken over (the pilot's mode change), which
+    cancels the step and is raised."""
     task = asyncio.ensure_future(step)
     held: list[tuple[str, str]] = []
     try:
         while True:
             getter = asyncio.ensure_future(controls.get())
-            done, _ = await asyncio.wait({task, getter}, return_when=asyncio.FIRST_COMPLETED)
+            done, _ = await asyncio.wait({task, getter}, return_when=asyncio.FIRST_COMPLETED,
+                                         timeout=None if watch is None else WATCH_S)
+            ended = None if watch is None or task in done else watch()
+            if ended is not None:
+                getter.cancel()
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+                event("taken_over_before_survey", phase=phase, reason=ended.reason)
+                raise ended
             if getter in done:
                 kind, reason = getter.result()
                 if kind == "abort":

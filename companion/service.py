@@ -257,6 +257,8 @@ class Service:
         self.clock = clock
         self.state = "starting"
         self.flight: Flight | None = None
+        self._preflight: asyncio.Future[Any] | None = None  # the checks before a survey starts
+        self._preflight_aborted: str | None = None
         self._start = asyncio.Event()
         self.flights = 0
 
@@ -278,6 +280,11 @@ class Service:
                 return {"ok": False, "state": self.state, "error": "not ready to start"}
             self._start.set()
             return {"ok": True, "state": "starting survey"}
+        checks = self._preflight
+        if flight is None and command == "abort" and checks is not None and not checks.done():
+            self._preflight_aborted = reason  # on the ground, not armed: stopping is all
+            checks.cancel()
+            return {"ok": True, "state": self.state, "accepted": command}
         if flight is None:
             return {"ok": False, "state": self.state, "error": f"no survey to {command}"}
         if command == "abort":
@@ -395,13 +402,25 @@ class Service:
                    resume: tuple[WeedMap, float] | None) -> None:
         cfg = self.config
         if resume is None and not autopilot.status().in_air:
+            self._preflight_aborted = None
+            self._preflight = asyncio.ensure_future(preflight(autopilot, cfg, frame, polygon))
             try:  # before arming; a survey continued in the air was checked when it started
-                raise_on_refusals(await preflight(autopilot, cfg, frame, polygon))
+                raise_on_refusals(await self._preflight)
             except PreflightRefusedError as exc:
                 log.error("survey not started: %s", exc)
                 self._status("refused before arming")
                 self.flights += 1
                 return
+            except asyncio.CancelledError:
+                if self._preflight_aborted is None:
+                    raise  # the service itself is stopping
+                log.warning("survey not started: aborted during the pre-flight checks (%s)",
+                            self._preflight_aborted)
+                self._status("aborted before arming")
+                self.flights += 1
+                return
+            finally:
+                self._preflight = None
         records = MissionRecords(cfg.records.directory, "survey", config=cfg.raw, frame=frame,
                                  save_frames=cfg.records.save_frames)
         self.flight = Flight(

@@ -74,6 +74,14 @@ class FlightSummary:
     setpoints: dict[str, Any] = field(default_factory=dict)
     tag_recall: float | None = None
 
+    def final_map(self, entropy: float, classification_rate: float, weeds: np.ndarray,
+                  truth: np.ndarray | None) -> None:
+        """The map's figures at the end; the tag recall where the truth is known."""
+        self.entropy_end = entropy
+        self.classification_rate_end = classification_rate
+        if truth is not None and truth.any():
+            self.tag_recall = float((weeds & truth).sum() / truth.sum())
+
     def as_dict(self) -> dict[str, Any]:
         def stats(values: list[float]) -> dict[str, float] | None:
             if not values:

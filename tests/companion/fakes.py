@@ -97,8 +97,10 @@ class FakeAutopilot:
     """A kinematic multirotor and its autopilot, in field coordinates (x east, y north, z up)."""
 
     def __init__(self, home_m: tuple[float, float] = (10.0, 10.0), *,
-                 model: VehicleModel | None = None, battery: float = 0.9) -> None:
+                 model: VehicleModel | None = None, battery: float = 0.9,
+                 ready_after_s: float = 0.0) -> None:
         self.model = model or VehicleModel()
+        self.ready_after_s = ready_after_s  # how long wait_ready takes (pre-arm checks)
         self.home_m = np.array([home_m[0], home_m[1], 0.0])
         self._position_m = self.home_m.copy()
         self.velocity_m_s = np.zeros(3)
@@ -277,7 +279,8 @@ class FakeAutopilot:
         self._advance()
 
     async def wait_ready(self, timeout_s: float) -> None:
-        assert timeout_s > 0  # ready at once
+        assert timeout_s > 0
+        await asyncio.sleep(self.ready_after_s)
         self._advance()
 
     async def arm(self) -> None:

@@ -94,12 +94,12 @@ def make_rig(tmp_path: Path, user: dict[str, Any] | None = None, *,
              home_xy_m: tuple[float, float] = HOME_XY_M, model: VehicleModel | None = None,
              camera: FakeCamera | None = None, classifier_fail_every: int = 0,
              planner: dict[str, Any] | None = None, telemetry: FakeTelemetry | None = None,
-             spent_s: float = 0.0) -> Rig:
+             spent_s: float = 0.0, ready_after_s: float = 0.0) -> Rig:
     """Everything for one flight; call inside the virtual loop (the fakes read its clock)."""
     config = flight_config_from_dict(merge_tables(BASE, user or {}))
     frame, _, polygon = config.geo_field.resolve()
     clock = asyncio.get_running_loop().time
-    autopilot = FakeAutopilot(home_xy_m, model=model)
+    autopilot = FakeAutopilot(home_xy_m, model=model, ready_after_s=ready_after_s)
     camera = camera or FakeCamera()
     classifier = FakeClassifier(camera, WEEDS_XY_M, fail_every=classifier_fail_every)
     inline = InlinePlanner(config.planning, str(config.mission.planner), **(planner or {}))
@@ -571,3 +571,45 @@ def test_a_plan_may_start_outside_the_fence_but_not_go_further_out() -> None:
     assert "outside the fence" in str(fence.trajectory_problem(outward))
     too_high = plan_trajectory(State.at_rest([10.0, 10.0, 6.0]), [[10.0, 10.0, 40.0]])
     assert "outside the fence" in str(fence.trajectory_problem(too_high))
+
+
+def test_an_abort_during_the_pre_arm_checks_acts_at_once_and_never_arms(tmp_path: Path) -> None:
+    asked: dict[str, float] = {}
+
+    async def inject(rig: Rig) -> None:
+        await asyncio.sleep(2.0)  # the vehicle takes 10 s to be ready
+        asked["at"] = asyncio.get_running_loop().time()
+        rig.flight.abort("stop test")
+
+    rig = fly(tmp_path, inject, ready_after_s=10.0)
+    s = rig.summary
+    assert s is not None and s.outcome == "aborted: stop test (during pre-arm)", s
+    assert s.reaction == "release" and rig.autopilot.command_names() == []
+    finished = next(e for e in rig.events if e["type"] == "flight_finished")
+    assert finished["time_s"] - asked["at"] < 1.0
+
+
+@pytest.mark.parametrize("phase", ["take-off", "first plan"])
+def test_the_pilots_mode_change_before_the_survey_hands_control_back(
+    tmp_path: Path, phase: str
+) -> None:
+    asked: dict[str, float] = {}
+
+    async def inject(rig: Rig) -> None:
+        if phase == "take-off":
+            await await_until(lambda: rig.autopilot.mode == "TAKEOFF", 120.0, "take-off")
+        else:
+            await await_until(lambda: any(
+                isinstance(m, dict) and m.get("type") == "survey_started"
+                for _, m in rig.telemetry.messages), 120.0, "the first plan")
+        asked["at"] = asyncio.get_running_loop().time()
+        rig.autopilot.pilot_sets_mode("POSCTL")
+
+    rig = fly(tmp_path, inject, planner={"planning_time_s": 8.0}, settle=False)
+    s, ap = rig.summary, rig.autopilot
+    assert s is not None and s.outcome.startswith("mode_changed"), s
+    assert s.reaction == "release" and ap.mode == "POSCTL"
+    assert [c.name for c in ap.commands if c.time_s >= asked["at"]] == []  # nothing fought it
+    released = next(e for e in rig.events if e["type"] == "control_released")
+    assert released["time_s"] - asked["at"] < 1.0
+    assert any(e["type"] == "taken_over_before_survey" for e in rig.events)

@@ -300,3 +300,35 @@ def test_pilot_trigger_mode_starts_and_an_mqtt_command_aborts(mosquitto: Any,
     assert summary["results"]["outcome"] == "aborted: mqtt test"
     kinds = [e["type"] for e in read_events(directory / "events.jsonl")]
     assert "armed" not in kinds and "took_off" not in kinds  # the pilot did both
+
+
+def test_an_abort_during_the_pre_flight_checks_acts_at_once(tmp_path: Path) -> None:
+    """Before arming, the service's checks wait for the vehicle (position, home, parameters):
+    an abort then ends them at once and nothing is armed or flown."""
+    from unittest import mock
+
+    from companion.config import load_flight_config
+    from companion.service import Service
+
+    config = load_flight_config(service_config(tmp_path, free_udp_port()))
+
+    async def slow_checks(*args: Any) -> list[Any]:
+        await asyncio.sleep(60.0)
+        return []
+
+    async def main() -> tuple[float, str]:
+        service = Service(config)
+        fake = mock.Mock()
+        fake.status.return_value.in_air = False
+        with mock.patch("companion.service.preflight", side_effect=slow_checks):
+            flying = asyncio.create_task(service._fly(
+                fake, mock.Mock(), mock.Mock(), mock.Mock(), mock.Mock(), (), None))
+            await asyncio.sleep(0.5)
+            asked = time.monotonic()
+            assert service.handle("abort", "stop test")["ok"] is True
+            await asyncio.wait_for(flying, 5.0)
+            return time.monotonic() - asked, service.state
+
+    took, state = asyncio.run(main())
+    assert took < 1.0 and state == "aborted before arming"
+    assert missions(tmp_path) == []  # no survey was started, so no records
