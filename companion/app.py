@@ -51,7 +51,8 @@ async def fly(
     camera); ``truth`` (the weed grid) gives the tag recall in the summary.
     """
     frame, _, polygon = config.geo_field.resolve()
-    autopilot = MavsdkAutopilot(url, frame, system_timeout_s=config.vehicle.connect_timeout_s)
+    autopilot = MavsdkAutopilot(url, frame, system_timeout_s=config.vehicle.connect_timeout_s,
+                                link_guard=config.vehicle.link_guard)
     camera = open_camera(config.camera, renderer)
     classifier = load_classifier(
         config.classifier.spec, config.classifier.options, config.classifier.detector
@@ -82,7 +83,8 @@ async def fly(
 async def check(config: FlightConfig, url: str) -> list[Finding]:
     """``weedscout fly --check``: connect, run every pre-flight check, disconnect. Never arms."""
     frame, _, polygon = config.geo_field.resolve()
-    autopilot = MavsdkAutopilot(url, frame, system_timeout_s=config.vehicle.connect_timeout_s)
+    autopilot = MavsdkAutopilot(url, frame, system_timeout_s=config.vehicle.connect_timeout_s,
+                                link_guard=config.vehicle.link_guard)
     try:
         await autopilot.connect(config.vehicle.connect_timeout_s)
         frame, polygon = await field_on_ground(autopilot, config)

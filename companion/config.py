@@ -206,8 +206,11 @@ class VehicleLinkConfig:
     ready_timeout_s: float = 60.0
     takeoff_timeout_s: float = 60.0
     land_timeout_s: float = 180.0
+    link_guard: bool = True  # a udpin:// link passes only the autopilot first heard on it
 
     def __post_init__(self) -> None:
+        if not isinstance(self.link_guard, bool):
+            raise ConfigError(f"vehicle.link_guard must be true or false, got {self.link_guard!r}")
         schemes = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
         if not self.url.startswith(schemes):
             raise ConfigError(

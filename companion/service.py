@@ -302,7 +302,8 @@ class Service:
         cfg = self.config
         frame, _, polygon = cfg.geo_field.resolve()
         autopilot = MavsdkAutopilot(self.url, frame,
-                                    system_timeout_s=cfg.vehicle.connect_timeout_s)
+                                    system_timeout_s=cfg.vehicle.connect_timeout_s,
+                                    link_guard=cfg.vehicle.link_guard)
         camera = open_camera(cfg.camera, self.renderer)
         classifier = load_classifier(
             cfg.classifier.spec, cfg.classifier.options, cfg.classifier.detector

@@ -70,6 +70,7 @@ from mavsdk.asyncio.plugins.offboard import (
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from companion.autopilot.cache import TelemetryCache
+from companion.autopilot.guard import GuardStats, LinkGuard, udpin_address
 from companion.autopilot.offboard import ned_setpoint
 from companion.autopilot.params import read_float_params
 from companion.autopilot.streams import TelemetryStreams
@@ -121,6 +122,7 @@ class MavsdkAutopilot:
         max_extrapolation_s: float = 0.5,
         telemetry_latency_s: float = 0.0,
         telemetry_rate_hz: float | None = None,
+        link_guard: bool = True,
     ) -> None:
         for name, value in (
             ("system_timeout_s", system_timeout_s),
@@ -141,6 +143,8 @@ class MavsdkAutopilot:
         self.system_timeout_s = float(system_timeout_s)
         self.command_timeout_s = float(command_timeout_s)
         self.telemetry_rate_hz = telemetry_rate_hz
+        self.link_guard = link_guard  # a udpin:// link goes through companion.autopilot.guard
+        self._guard: LinkGuard | None = None
 
         self._sdk: Mavsdk | None = None
         self._system: System | None = None
@@ -208,10 +212,18 @@ class MavsdkAutopilot:
             raise VehicleError("connect: already connected")
         deadline_s = self.system_timeout_s if timeout_s is None else float(timeout_s)
         config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        url = self.url
+        if self.link_guard and (listen := udpin_address(url)) is not None:
+            self._guard = LinkGuard(*listen)
+            try:
+                url = self._guard.start()
+            except OSError as exc:
+                self._guard = None
+                raise VehicleError(f"connect: cannot open {self.url}: {exc.strerror}") from exc
         sdk = Mavsdk(config)
         try:
             try:
-                await sdk.add_any_connection(self.url)
+                await sdk.add_any_connection(url)
             except MavsdkError as exc:
                 raise VehicleError(f"connect: cannot open {self.url}: {exc}") from exc
             try:
@@ -228,6 +240,7 @@ class MavsdkAutopilot:
                 )
         except BaseException:
             sdk.destroy()
+            self._close_guard()
             raise
         self._sdk = sdk
         self._system = system
@@ -259,6 +272,16 @@ class MavsdkAutopilot:
         self._system = None
         if sdk is not None:
             sdk.destroy()
+        self._close_guard()
+
+    def _close_guard(self) -> None:
+        guard, self._guard = self._guard, None
+        if guard is not None:
+            guard.close()
+
+    def link_stats(self) -> GuardStats | None:
+        """What the link guard passed and dropped (``None`` without one)."""
+        return None if self._guard is None else self._guard.stats()
 
     def use_field_frame(self, field_frame: FieldFrame) -> None:
         """Convert to and from ``field_frame`` from now on (e.g. a field frame placed relative to
@@ -516,3 +539,4 @@ class MavsdkAutopilot:
                 else "the autopilot connection has been closed"
             )
         return thing
+
