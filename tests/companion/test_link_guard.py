@@ -9,16 +9,18 @@ import socket
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from companion.autopilot.guard import mavlink_frames, udpin_address
 from companion.safety import Geofence
 from companion.streamer import SetpointStreamer
 from sitl.autopilot import FlightMode
+from tests.companion.test_autopilot import hover_at
 from tests.companion.vehicle_fixtures import flying_pair, wait_truth
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402 - after MAVLINK20
+from pymavlink.dialects.v20 import common as mavlink2
 
 FENCE = Geofence(margin_m=5.0, min_altitude_m=0.0, max_altitude_m=30.0)
 
@@ -75,9 +77,7 @@ async def test_junk_and_spoofed_mavlink_during_a_flight_neither_stop_setpoints_n
         pose = ap.pose()
         assert pose is not None
         streamer = SetpointStreamer(ap, 50.0, fence=FENCE)
-        streamer.hold_at(pose.position_m + [4.0, 0.0, 1.0])
-        from tests.companion.test_autopilot import hover_at  # noqa: PLC0415
-
+        streamer.hold_at(pose.position_m + np.array([4.0, 0.0, 1.0]))
         await ap.start_offboard(hover_at(pose.position_m))
         task = asyncio.create_task(streamer.run())
         port = int(ap.url.rsplit(":", 1)[1])
