@@ -237,9 +237,14 @@ class ReplanningConfig:
 
     planning_timeout_s: float = 20.0
     initial_lead_s: float = 4.0
+    first_plan_attempts: int = 3  # the vehicle hovers between them; then the survey ends
 
     def __post_init__(self) -> None:
         _positive("replanning", self, "planning_timeout_s", "initial_lead_s")
+        attempts = self.first_plan_attempts
+        if isinstance(attempts, bool) or not isinstance(attempts, int) or not 1 <= attempts <= 10:
+            raise ConfigError("replanning.first_plan_attempts must be an integer in [1, 10], got "
+                              f"{attempts!r}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -36,6 +36,7 @@ import numpy as np
 
 from companion import mqtt as topics
 from companion.errors import CameraError, CompanionError, VehicleError
+from companion.pausing import Pauses
 from companion.reactions import (
     WORKER_CLOSE_S,
     SurveyEnded,
@@ -55,6 +56,7 @@ from companion.replanner import (
     PlanSource,
     handover_time,
     time_limit_until,
+    with_retries,
 )
 from companion.reporting import progress_of, telemetry_task
 from companion.safety import Geofence, Reaction, SafetyMonitor
@@ -138,11 +140,7 @@ class Flight:
         self._plan_index = 0
         self._last_result: Any = None
         self._controls: asyncio.Queue[tuple[str, str]] = asyncio.Queue()
-        self._paused_since: float | None = None
-        self._paused_total_s = 0.0
-        self._resumed = asyncio.Event()
-        self._resumed.set()
-        self._generation = 0  # bumped by pause and resume: plans asked for before are stale
+        self._pauses = Pauses()
 
     # --- control from outside (the service) ----------------------------------------------------
 
@@ -159,13 +157,13 @@ class Flight:
 
     @property
     def paused(self) -> bool:
-        return self._paused_since is not None
+        return self._pauses.paused
 
     def _apply_control(self, kind: str, reason: str) -> None:
         if kind == "abort":
             raise SurveyEnded(f"aborted: {reason}", end_reaction(self.config.mission.end_action))
         now = self.clock()
-        if kind == "pause" and self._paused_since is None:
+        if kind == "pause" and not self._pauses.paused:
             last = self.streamer.last_setpoint
             pose = self.autopilot.pose()
             here = last.position_m if last is not None else (
@@ -174,17 +172,12 @@ class Flight:
                 return
             self.streamer.hold_at(here)
             self._current = (hold_trajectory(here, 0.0), now)
-            self._paused_since = now
-            self._generation += 1
-            self._resumed.clear()
+            self._pauses.begin(now)
             self._event("paused", position_m=np.asarray(here).tolist())
-        elif kind == "resume" and self._paused_since is not None:
-            self._paused_total_s += now - self._paused_since
-            self._paused_since = None
+        elif kind == "resume" and self._pauses.paused:
+            self._pauses.end(now)
             assert self._current is not None
             self._current = (self._current[0], now)  # plan on from the hover, now
-            self._generation += 1
-            self._resumed.set()
             self._event("resumed")
 
     async def _start_step(self, step: Coroutine[Any, Any, T], phase: str,
@@ -260,7 +253,7 @@ class Flight:
     # --- survey --------------------------------------------------------------------------------
 
     async def _survey(self) -> tuple[str, Reaction]:
-        ap = self.autopilot
+        ap, cfg = self.autopilot, self.config
         pose = ap.pose()
         if pose is None:
             raise VehicleError("no position from the vehicle after take-off")
@@ -268,8 +261,13 @@ class Flight:
         self._next_capture = self._survey_start
         self._event("survey_started", position_m=pose.position_m.tolist())
         start = State.at_rest(np.asarray(pose.position_m, dtype=np.float64))
-        plan = await self._start_step(self._request(start, self.spent_s), "first plan",
-                                      frozenset({"HOLD"}))
+        try:  # hovering meanwhile: a failed or late first plan is tried again
+            plan = await self._start_step(with_retries(
+                lambda: self._request(start, self.spent_s), cfg.replanning.first_plan_attempts,
+                self._planner_failed), "first plan", frozenset({"HOLD"}))
+        except PlannerError as exc:
+            return (f"planner_failed: no first plan in {cfg.replanning.first_plan_attempts} "
+                    f"attempts ({exc})", end_reaction(cfg.mission.end_action))
         if plan is None:
             return "nothing left to learn", end_reaction(self.config.mission.end_action)
         refuse_invalid_plan(self.fence, plan.trajectory, self.config.safety)  # before offboard
@@ -302,10 +300,7 @@ class Flight:
         """Mission time at ``t``: since the survey started, pauses excluded, plus the time a
         restarted survey had already spent."""
         t = self.clock() if t is None else t
-        paused = self._paused_total_s
-        if self._paused_since is not None:
-            paused += max(t - self._paused_since, 0.0)
-        return t - self._survey_start - paused + self.spent_s
+        return t - self._survey_start - self._pauses.paused_s(t) + self.spent_s
 
     async def _sleep_until(self, t: float) -> None:
         delay = t - self.clock()
@@ -337,6 +332,10 @@ class Flight:
                     nothing_left=plan is None)
         return plan
 
+    def _planner_failed(self, exc: PlannerError) -> None:
+        self.summary.planner_failures += 1
+        self._event("planner_failed", error=str(exc))
+
     def _swap(self, plan: Plan, start_s: float) -> None:
         traj = plan.trajectory
         refuse_invalid_plan(self.fence, traj, self.config.safety)
@@ -367,8 +366,8 @@ class Flight:
             lead.observe(t)
         budget = self.config.mission.budget_s
         while True:
-            await self._resumed.wait()
-            generation = self._generation
+            await self._pauses.resumed.wait()
+            generation = self._pauses.generation
             assert self._current is not None
             traj, started = self._current
             end = started + traj.duration_s
@@ -381,12 +380,11 @@ class Flight:
             try:
                 plan = await self._request(state, self.elapsed_s(t_h), t_h)
             except PlannerError as exc:
-                self.summary.planner_failures += 1
-                self._event("planner_failed", error=str(exc))
+                self._planner_failed(exc)
                 await asyncio.sleep(0.2)
                 continue
             lead.observe(self.summary.planning_times_s[-1])
-            if generation != self._generation:
+            if generation != self._pauses.generation:
                 continue  # paused or resumed meanwhile: the plan starts from a stale state
             if plan is None:
                 raise SurveyEnded("nothing left to learn",
@@ -395,7 +393,7 @@ class Flight:
             from_hover = t_h >= end
             if now <= t_h:
                 await self._sleep_until(t_h)
-                if generation != self._generation:
+                if generation != self._pauses.generation:
                     continue
                 self._swap(plan, t_h)
                 self._event("handover", speed_m_s=float(np.linalg.norm(state.velocity)),
@@ -496,7 +494,7 @@ class Flight:
                 self._apply_control(*self._controls.get_nowait())
             now = self.clock()
             check_budget_and_pause(self.config.mission, self.elapsed_s(now), budget,
-                                   None if self._paused_since is None else now - self._paused_since)
+                                   self._pauses.paused_for_s(now))
             event = self.safety.assess(self.autopilot.status(), self.autopilot.pose(), now)
             if event is not None:
                 raise SurveyEnded(f"{event.condition.value}: {event.message}", event.reaction)

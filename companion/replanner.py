@@ -29,7 +29,7 @@ from collections import deque
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Protocol, TypeVar
 
 import numpy as np
 
@@ -40,6 +40,8 @@ from mission.map import WeedMap
 from mission.planner import InformativePlanner
 
 if TYPE_CHECKING:
+    from collections.abc import Awaitable, Callable
+
     from numpy.typing import NDArray
 
     from mission.config import MissionConfig
@@ -56,7 +58,11 @@ __all__ = [
     "PlannerWorker",
     "handover_time",
     "time_limit_until",
+    "with_retries",
 ]
+
+
+T = TypeVar("T")
 
 
 class PlannerError(CompanionError):
@@ -239,6 +245,23 @@ DEADLINE_SHARE = 0.8
 HANDOVER_MARGIN_S = 0.15
 #: The least time limit a replan gets (its greedy start takes about this).
 MIN_TIME_LIMIT_S = 0.05
+
+
+async def with_retries(attempt: Callable[[], Awaitable[T]], attempts: int,
+                       failed: Callable[[PlannerError], None], pause_s: float = 0.2) -> T:
+    """``attempt()`` until it returns, at most ``attempts`` times: each ``PlannerError`` goes to
+    ``failed`` and, but for the last (which is raised), is followed by a ``pause_s`` pause (a
+    slow planner degrades a flight: the vehicle hovers meanwhile; only repeated failure ends
+    it)."""
+    for k in range(attempts):
+        try:
+            return await attempt()
+        except PlannerError as exc:
+            failed(exc)
+            if k == attempts - 1:
+                raise
+            await asyncio.sleep(pause_s)
+    raise AssertionError("attempts must be >= 1")
 
 
 def time_limit_until(handover_s: float, now_s: float) -> float:

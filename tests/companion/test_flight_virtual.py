@@ -613,3 +613,19 @@ def test_the_pilots_mode_change_before_the_survey_hands_control_back(
     released = next(e for e in rig.events if e["type"] == "control_released")
     assert released["time_s"] - asked["at"] < 1.0
     assert any(e["type"] == "taken_over_before_survey" for e in rig.events)
+
+
+def test_a_failing_first_plan_hovers_and_is_tried_again(tmp_path: Path) -> None:
+    rig = fly(tmp_path, planner={"fail_on": frozenset({1, 2})})
+    s = rig.summary
+    assert s is not None and s.outcome == "budget spent", s  # degraded, not aborted
+    assert s.planner_failures == 2 and "offboard_started" in rig.kinds()
+
+
+def test_a_first_plan_that_never_comes_ends_the_survey_truthfully(tmp_path: Path) -> None:
+    rig = fly(tmp_path, planner={"fail_on": frozenset({1, 2, 3})})
+    s = rig.summary
+    assert s is not None and s.outcome.startswith("planner_failed: no first plan in 3 attempts")
+    assert s.reaction == "return" and rig.autopilot.command_names()[-1] == "return_to_launch"
+    assert "offboard_started" not in rig.kinds() and not rig.autopilot.in_air
+    assert records_status(s.outcome) == "failed"  # exit 1, not a completed survey
