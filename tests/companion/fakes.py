@@ -101,6 +101,8 @@ class FakeAutopilot:
                  ready_after_s: float = 0.0) -> None:
         self.model = model or VehicleModel()
         self.ready_after_s = ready_after_s  # how long wait_ready takes (pre-arm checks)
+        self.positions_invalid = False  # the position stream sends NaN (the adapter drops it)
+        self._status_seen = 0.0
         self.home_m = np.array([home_m[0], home_m[1], 0.0])
         self._position_m = self.home_m.copy()
         self.velocity_m_s = np.zeros(3)
@@ -174,7 +176,9 @@ class FakeAutopilot:
         while self._history and self._history[0][0] < now - self.model.history_s:
             self._history.popleft()
         if not self._link_is_down(now):
-            self._last_seen = (now, self._position_m.copy(), self.velocity_m_s.copy())
+            if not self.positions_invalid:  # non-finite samples: dropped, the pose ages
+                self._last_seen = (now, self._position_m.copy(), self.velocity_m_s.copy())
+            self._status_seen = now
             self._last_reported = (self._armed, self._in_air, self._mode, self.battery)
         return now
 
@@ -384,7 +388,7 @@ class FakeAutopilot:
 
     def status(self) -> VehicleStatus:
         now = self._advance()
-        seen = self._last_seen[0] if self._last_seen is not None else 0.0
+        seen = self._status_seen
         connected = now - seen <= self.model.disconnect_after_s
         armed, in_air, mode, battery = self._last_reported
         return VehicleStatus(

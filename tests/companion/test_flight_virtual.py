@@ -629,3 +629,22 @@ def test_a_first_plan_that_never_comes_ends_the_survey_truthfully(tmp_path: Path
     assert s.reaction == "return" and rig.autopilot.command_names()[-1] == "return_to_launch"
     assert "offboard_started" not in rig.kinds() and not rig.autopilot.in_air
     assert records_status(s.outcome) == "failed"  # exit 1, not a completed survey
+
+
+@pytest.mark.parametrize("reaction", ["return", "hold"])
+def test_a_pose_that_stops_or_turns_to_nan_ends_in_the_pose_stale_reaction(
+    tmp_path: Path, reaction: str
+) -> None:
+    """The position stream sends NaN (dropped by the adapter) while the rest of the telemetry
+    still arrives: after safety.pose_stale_s the configured reaction."""
+    async def inject(rig: Rig) -> None:
+        await surveying(rig)
+        rig.autopilot.positions_invalid = True
+
+    rig = fly(tmp_path, inject, settle=False,
+              user={"safety": {"pose_stale_s": 2.0, "pose_stale_reaction": reaction}})
+    s = rig.summary
+    assert s is not None and s.outcome.startswith("pose_stale"), s
+    assert s.reaction == reaction
+    assert rig.autopilot.command_names()[-1] == {"return": "return_to_launch",
+                                                 "hold": "hold"}[reaction]
