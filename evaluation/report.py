@@ -255,6 +255,15 @@ COMPARISONS: tuple[Comparison, ...] = (
         ),
     ),
     Comparison(
+        "prediction",
+        "noise-aware against maximum-likelihood prediction (beyond the paper)",
+        (
+            ("ipp", "IPP, maximum-likelihood labels (the paper's)", "goldenrod"),
+            ("ipp-expected", "IPP, expected over the labels (noise-aware)", "tab:blue"),
+            ("lawnmower", "lawnmower coverage", "green"),
+        ),
+    ),
+    Comparison(
         "objectives",
         "viewpoint objectives, global CMA-ES (paper Fig. 5)",
         (
@@ -276,6 +285,10 @@ COMPARISONS: tuple[Comparison, ...] = (
 
 
 PAIRS: tuple[tuple[str, str], ...] = (
+    ("ipp-expected", "ipp"),
+    ("ipp-expected", "rig-tree"),
+    ("ipp-expected", "lawnmower"),
+    ("ipp-expected", "lawnmower-paper"),
     ("ipp", "rig-tree"),
     ("ipp", "lawnmower"),
     ("rig-tree", "lawnmower"),
@@ -408,8 +421,9 @@ def paired_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
     header = ["A", "B", "timing", "fields"]
     for label, _ in points:
         header += [f"entropy A - B {'' if label == 'mission mean' else 'at '}{label}", "A lower"]
-    header += [f"class. rate A - B at {first:g} s"]
-    rate = _at(grid, first)
+    last = marks_for(campaign.budget_s)[-1]
+    header += [f"class. rate A - B at {first:g} s", f"F2 A - B at {last:g} s"]
+    rate, end = _at(grid, first), _at(grid, last)
     rows: list[list[str]] = []
     for timing in TIMINGS:
         for name_a, name_b in PAIRS:
@@ -424,6 +438,40 @@ def paired_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
                 row += [_difference(diff, 0), f"{int(np.sum(diff < 0))}/{n}" if n else "-"]
             row.append(_difference(
                 _paired(a, b, lambda g: g.curves["classification_rate"][:, rate]), 3))
+            row.append(_difference(_paired(a, b, lambda g: g.curves["f2"][:, end]), 3))
+            rows.append(row)
+    return header, rows
+
+
+#: The headline: each planner's entropy as a ratio of each coverage baseline's, and its F2.
+HEADLINE: tuple[tuple[str, str], ...] = (
+    ("ipp", "lawnmower"), ("ipp", "lawnmower-paper"),
+    ("ipp-expected", "lawnmower"), ("ipp-expected", "lawnmower-paper"),
+    ("rig-tree", "lawnmower"), ("rig-tree", "lawnmower-paper"),
+)
+
+
+def headline_rows(campaign: Campaign) -> tuple[list[str], list[list[str]]]:
+    """For each pair of ``HEADLINE`` and timing: A's mean entropy over B's at each mark and over
+    the mission, and both F2 scores (on the classified cells) at each mark."""
+    grid = campaign.grid_s
+    marks = marks_for(campaign.budget_s)
+    points = _entropy_points(campaign)
+    header = ["A", "B", "timing"] + [f"entropy A / B {label}" for label, _ in points]
+    header += [f"F2 A, B at {t:g} s" for t in marks]
+    rows: list[list[str]] = []
+    for timing in TIMINGS:
+        for name_a, name_b in HEADLINE:
+            a = campaign.groups.get((name_a, timing))
+            b = campaign.groups.get((name_b, timing))
+            if a is None or b is None:
+                continue
+            row = [name_a, name_b, timing]
+            for _, values_of in points:
+                row.append(f"{float(values_of(a).mean()) / float(values_of(b).mean()):.3f}")
+            for t in marks:
+                i = _at(grid, t)
+                row.append(f"{a.curves['f2'][:, i].mean():.3f}, {b.curves['f2'][:, i].mean():.3f}")
             rows.append(row)
     return header, rows
 
@@ -624,6 +672,16 @@ def write_report(campaign: Campaign, out: Path, kind: Band = Band.CI, cdf_bin_s:
         table,
         "",
     ]
+    headline_header, headline = headline_rows(campaign)
+    if headline:
+        lines += [
+            "The headline: each planner's mean entropy as a ratio of a coverage baseline's at "
+            "the same time (below 1: less entropy than coverage), and the F2 of both on the "
+            "classified cells.",
+            "",
+            markdown_table(headline_header, headline, left=3),
+            "",
+        ]
     if paired:
         lines += [
             "Paired differences on the same fields, A - B: the mean [90% t-interval of the mean "

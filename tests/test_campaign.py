@@ -335,3 +335,18 @@ def test_report_writes_one_csv_row_per_trial(tmp_path: Path,
     assert rows[1]["replans"] == "0" and rows[1]["planning_time_median_s"] == ""
     summary = (tmp_path / "report" / "summary.md").read_text()
     assert "| ipp " in summary and "Paired differences" in summary and "trials.csv" in summary
+
+
+def test_the_headline_is_each_planners_ratio_to_each_coverage_baseline(tmp_path: Path) -> None:
+    from evaluation.report import headline_rows
+
+    for seed in range(2):
+        _write_record(tmp_path, "ipp", seed, 100.0, 0.5)
+        _write_record(tmp_path, "lawnmower", seed, 400.0, 0.2)
+        _write_record(tmp_path, "lawnmower-paper", seed, 200.0, 0.2)
+    header, rows = headline_rows(load_campaign(tmp_path))
+    table = {(r[0], r[1]): dict(zip(header, r, strict=True)) for r in rows}
+    assert set(table) == {("ipp", "lawnmower"), ("ipp", "lawnmower-paper")}
+    assert table[("ipp", "lawnmower")]["entropy A / B 100 s"] == "0.250"
+    assert table[("ipp", "lawnmower-paper")]["entropy A / B 300 s"] == "0.500"
+    assert table[("ipp", "lawnmower")]["F2 A, B at 300 s"] == "0.900, 0.900"
