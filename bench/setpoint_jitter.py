@@ -16,6 +16,7 @@ time minus scheduled time) median, 99th percentile and maximum, and how many rep
 made meanwhile.
 
     python3 bench/setpoint_jitter.py [--rates 20 50] [--duration-s 20] [--load process]
+        [--spin-ms 0 1.5]
 """
 
 from __future__ import annotations
@@ -118,7 +119,8 @@ def planner_load(kind: str) -> Iterator[object]:
             future.result(60.0)
 
 
-async def stream_once(port: int, rate_hz: float, duration_s: float) -> StreamerStats:
+async def stream_once(port: int, rate_hz: float, duration_s: float,
+                      spin_s: float | None = None) -> StreamerStats:
     frame = FieldFrame(DEFAULT_HOME)
     autopilot = MavsdkAutopilot(f"udpin://127.0.0.1:{port}", frame)
     try:
@@ -129,7 +131,8 @@ async def stream_once(port: int, rate_hz: float, duration_s: float) -> StreamerS
         above = pose.position_m + np.array([0.0, 0.0, 5.0])
         hover = Setpoint(above, np.zeros(3), np.zeros(3), 0.0)
         await autopilot.start_offboard(hover)
-        streamer = SetpointStreamer(autopilot, rate_hz, fence=Geofence(margin_m=50.0))
+        streamer = SetpointStreamer(autopilot, rate_hz, fence=Geofence(margin_m=50.0),
+                                    spin_s=spin_s)
         streamer.hold_at(hover.position_m)
         task = asyncio.create_task(streamer.run(), name="setpoint-streamer")
         await asyncio.sleep(duration_s)  # the measurement window
@@ -149,6 +152,9 @@ def main() -> int:
     parser.add_argument("--rates", type=float, nargs="+", default=[20.0, 50.0])
     parser.add_argument("--duration-s", type=float, default=20.0)
     parser.add_argument("--load", choices=["process", "thread", "none"], default="process")
+    parser.add_argument("--spin-ms", type=float, nargs="+", default=[None],
+                        help="the streamer's precise final wait, ms (default: its own, 1.5; "
+                             "0 is a plain timer, as before it had one); several: each in turn")
     args = parser.parse_args()
     # MAVSDK's own debug and info lines would drown the figures; warnings still print.
     log_subscribe(lambda level, _message, _file, _line: level < LogLevel.WARN)
@@ -163,19 +169,22 @@ def main() -> int:
         f"{args.duration_s:g} s per rate"
     )
     ctx = multiprocessing.get_context("spawn")
-    for rate_hz in args.rates:
+    runs = [(rate, spin) for rate in args.rates for spin in args.spin_ms]
+    for rate_hz, spin_ms in runs:
         port = free_udp_port()
         stop = ctx.Event()
         mock = ctx.Process(target=run_mock, args=(port, stop), name="mock-autopilot")
         mock.start()
+        spin_s = None if spin_ms is None else spin_ms / 1e3
         try:
             with planner_load(args.load) as replans:
-                stats = asyncio.run(stream_once(port, rate_hz, args.duration_s))
+                stats = asyncio.run(stream_once(port, rate_hz, args.duration_s, spin_s))
         finally:
             stop.set()
             mock.join(10.0)
+        spin = "" if spin_ms is None else f", spin {spin_ms:g} ms"
         print(
-            f"  {rate_hz:g} Hz: {stats.count} sent, rate {stats.rate_hz:.2f} Hz, "
+            f"  {rate_hz:g} Hz{spin}: {stats.count} sent, rate {stats.rate_hz:.2f} Hz, "
             f"{stats.missed} missed, {stats.errors} errors; jitter median "
             f"{stats.jitter_median_ms:.2f} ms, p99 {stats.jitter_p99_ms:.2f} ms, max "
             f"{stats.jitter_max_ms:.2f} ms; replans meanwhile: "
