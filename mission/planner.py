@@ -16,7 +16,8 @@ Each replan has two stages:
 Anytime: with a time limit (``PlannerConfig.time_limit_s``, or per call) and a clock, CMA-ES starts
 no generation that would not finish in time, so a replan returns within the limit with the best
 trajectory found so far, the greedy start at worst. Without one, CMA-ES runs to its iteration
-limit or until it has converged (``CmaConfig.stall_iterations``), and a seed gives one plan.
+limit (or, if asked, until it has converged: ``CmaConfig.stall_iterations``), and a seed gives
+one plan.
 
 Each CMA-ES generation is evaluated at once: one stacked trajectory solve
 (:func:`~mission.trajectory.plan_trajectories`) and, per candidate, the telescoped predicted gain
@@ -87,14 +88,17 @@ class CmaConfig:
     """CMA-ES settings: the authors' by default (population 25, 45 iterations, sigma 3, 3, 4 m).
 
     Converged: CMA-ES also stops once the best objective found has improved by less than
-    ``stall_tolerance`` (relative) over the last ``stall_iterations`` iterations (0: never).
+    ``stall_tolerance`` (relative) over the last ``stall_iterations`` iterations (0, the default:
+    never). Stopping after 10 such iterations made a replan about 30 % faster but cost plan
+    quality over 100 fields (70 nats at 100 s, 15 over the mission; docs/results.md), so it is
+    off unless asked for.
     """
 
     population: int = 25
     max_iterations: int = 45
     sigma_m: tuple[float, float, float] = (3.0, 3.0, 4.0)
     tol_fun: float = 1e-9
-    stall_iterations: int = 10
+    stall_iterations: int = 0
     stall_tolerance: float = 1e-3
 
     def __post_init__(self) -> None:
