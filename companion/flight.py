@@ -9,9 +9,9 @@ The survey runs as one ``asyncio.TaskGroup`` of named tasks:
 - ``capture``: takes a frame whenever the camera is due (every 1 / f s of mission time, the
   planner's measurement times), pairs it with the pose at capture, and hands it on through a
   one-slot queue that keeps the latest frame.
-- ``classify-map``: classifies each frame in a thread, projects it onto the ground from the real
-  pose and updates the map; writes a checkpoint and publishes the detections. Detections are never
-  dropped.
+- ``classify-map``: classifies and maps each frame in a thread (a map update takes up to 15 ms,
+  longer than a setpoint period), from the real pose; checkpoints the map and publishes the
+  detections between two setpoints. Detections are never dropped.
 - ``telemetry``: vehicle state, progress and a low-rate map image to the telemetry sink.
 - ``watchdog``: the budget and the safety monitor; when either says stop, the survey ends with the
   matching reaction.
@@ -441,7 +441,7 @@ class Flight:
                 self.summary.classifier_failures += 1
                 self._event("classifier_failed", error=f"{type(exc).__name__}: {exc}")
                 continue
-            result = self.mapper.measurement(frame, pose, classification)
+            result = await asyncio.to_thread(self.mapper.measurement, frame, pose, classification)
             if result.updated:
                 self.summary.measurements += 1
             self.summary.detections += len(classification.detections)
@@ -449,6 +449,7 @@ class Flight:
             self.summary.entropy_end = self.map.entropy()
             self.summary.classification_rate_end = self.map.classification_rate()
             self._last_result = result
+            await self.streamer.gap()  # publishing and logging it: between two setpoints
             await self._record_measurement(frame, pose, classification, result)
 
     async def _record_measurement(self, frame: CameraFrame, pose: VehiclePose,
@@ -492,6 +493,7 @@ class Flight:
         while True:
             while not self._controls.empty():
                 self._apply_control(*self._controls.get_nowait())
+            await self.streamer.gap()
             now = self.clock()
             check_budget_and_pause(self.config.mission, self.elapsed_s(now), budget,
                                    self._pauses.paused_for_s(now))

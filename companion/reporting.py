@@ -20,6 +20,7 @@ async def telemetry_task(flight: Flight) -> None:
     image_period = getattr(flight.config.telemetry, "map_image_period_s", 5.0)
     last_image = -math.inf
     while True:
+        await flight.streamer.gap()  # a few ms of payloads: between two setpoints, not over one
         now = flight.clock()
         pose = flight.autopilot.pose()
         if pose is not None:

@@ -10,7 +10,10 @@ timeout up to whole milliseconds, so a timer alone is up to about 1 ms late (med
 2.4 ms at 50 Hz while the planner runs). The streamer therefore wakes ``spin_s`` (1.5 ms) early
 and waits out the rest on the clock, which takes 0.5-1.5 ms of one core per tick (3-7 % of a core
 at 50 Hz, about half that at 20 Hz); ``docs/companion-results.md`` has the figures. With an
-injected clock (virtual time in tests) there is nothing to spin on, and ``spin_s`` is 0.
+injected clock (virtual time in tests) there is nothing to spin on, and ``spin_s`` is 0. While it
+streams on the real clock it also shortens the interpreter's thread switch interval to 0.5 ms
+(``GIL_SWITCH_S``; Python's default is 5 ms), so that a thread of the flight's own that runs
+Python code (the map update, the camera) cannot hold the event loop off for longer.
 
 The per-tick work is small and allocation-light: one vectorised evaluation of the trajectory at
 one time, the fence test, one MAVLink message (``MavsdkAutopilot.send_setpoint`` does not leave
@@ -33,6 +36,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import sys
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -65,6 +69,9 @@ MIN_RATE_HZ = 5.0
 MAX_RATE_HZ = 50.0
 #: How long before a tick is due the streamer wakes, to wait out the rest on the clock.
 SPIN_S = 0.0015
+#: The interpreter's thread switch interval while streaming: a worker thread running Python (the
+#: map update, the camera) holds the GIL at most this long when the streamer's tick is due.
+GIL_SWITCH_S = 0.0005
 #: Jitter samples kept for the statistics (about 27 minutes at 20 Hz); the maximum is over all.
 JITTER_WINDOW = 32768
 
@@ -191,6 +198,7 @@ class SetpointStreamer:
         self._jitter_s = np.zeros(JITTER_WINDOW, dtype=np.float64)
         self._jitter_n = 0
         self._jitter_max_s = 0.0
+        self._gap_waiters: list[asyncio.Future[None]] = []
 
     # --- sources ------------------------------------------------------------------------------
 
@@ -266,6 +274,18 @@ class SetpointStreamer:
 
     # --- the loop -----------------------------------------------------------------------------
 
+    async def gap(self) -> None:
+        """Return just after the next setpoint has gone out: the start of the longest quiet
+        stretch of the event loop, almost a whole period before the next tick. Work of a few
+        milliseconds on the loop (telemetry, the watchdog, publishing a measurement) waits for
+        this, so that it never delays a tick. At once when the stream is not running, or runs
+        on an injected clock."""
+        if not (self._running and self.spin_s):
+            return
+        waiter: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._gap_waiters.append(waiter)
+        await waiter
+
     def stop(self) -> None:
         """End :meth:`run` now (its sleep is cut short); the stats stay readable."""
         self._stop_requested = True
@@ -290,6 +310,8 @@ class SetpointStreamer:
             raise RuntimeError("the setpoint streamer is already running")
         self._running = True
         self._stop_requested = False
+        if self.spin_s:  # a thread's pure-Python work gives the GIL back within this, not 5 ms
+            sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_S))
         period = self.period_s
         clock = self._clock
         start = clock()
@@ -313,6 +335,7 @@ class SetpointStreamer:
                 k += 1
         finally:
             self._running = False
+            self._open_gap()  # nobody waits for a tick that will not come
 
     async def _tick(self, now_s: float, scheduled_s: float) -> None:
         """Make the setpoint for ``now_s`` (the scheduled time, unless the loop woke late), wait
@@ -351,6 +374,13 @@ class SetpointStreamer:
             return
         self._record(sent_s, sent_s - scheduled_s)
         self._last = setpoint
+        self._open_gap()
+
+    def _open_gap(self) -> None:
+        waiters, self._gap_waiters = self._gap_waiters, []
+        for waiter in waiters:
+            if not waiter.done():
+                waiter.set_result(None)
 
     def _record(self, sent_s: float, jitter_s: float) -> None:
         self._errors_in_row = 0

@@ -2,8 +2,9 @@
 
 ``completed`` (exit 0) only when the survey ran to its end: the budget was spent, or nothing was
 left to learn. A safety reaction, an abort or the pilot taking over is ``ended_early`` (exit 4);
-an error, or a planner that gave no first plan in all its attempts, is ``failed`` (exit 1). A configuration or command line refused is exit 2, a flight
-refused by the pre-flight checks exit 3 (nothing flew, so there is no summary).
+an error, or a planner that gave no first plan in all its attempts, is ``failed`` (exit 1). A
+configuration or command line refused is exit 2, a flight refused by the pre-flight checks exit 3
+(nothing flew, so there is no summary).
 """
 
 from __future__ import annotations

@@ -254,3 +254,22 @@ async def test_on_the_real_clock_each_setpoint_is_for_its_tick_and_never_sent_ea
         low = traj.state_at(min(due_s - start, traj.duration_s)).position[0]
         high = traj.state_at(min(sent_s - start, traj.duration_s)).position[0]
         assert low - 1e-9 <= setpoint.position_m[0] <= high + 1e-9, k
+
+
+async def test_a_gap_opens_just_after_a_setpoint_and_at_once_without_a_stream() -> None:
+    recorder = _Recorder()
+    streamer = SetpointStreamer(recorder, 50.0, fence=FENCE)  # type: ignore[arg-type]
+    await asyncio.wait_for(streamer.gap(), 0.1)  # not streaming: nothing to wait for
+    streamer.hold_at([1.0, 1.0, 5.0])
+    task = asyncio.create_task(streamer.run())
+    try:
+        for _ in range(5):
+            await asyncio.wait_for(streamer.gap(), 1.0)
+            opened = time.monotonic()
+            sent = recorder.sent[-1][0]
+            # the gap follows the latest send, and the next one is most of a period away
+            assert 0.0 <= opened - sent < 0.5 * streamer.period_s
+    finally:
+        streamer.stop()
+        await task
+    await asyncio.wait_for(streamer.gap(), 0.1)
