@@ -15,19 +15,14 @@ from __future__ import annotations
 
 import argparse
 import csv
-import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from evaluation.report import Band, band
+
 COLUMNS = ("entropy_100s", "entropy_200s", "entropy_300s", "entropy_mission_mean", "f2_300s")
-#: Two-sided 90% quantiles of Student's t for 1 ... 30 degrees of freedom (then the normal's).
-_T90 = (6.314, 2.920, 2.353, 2.132, 2.015, 1.943, 1.895, 1.860, 1.833, 1.812, 1.796, 1.782,
-        1.771, 1.761, 1.753, 1.746, 1.740, 1.734, 1.729, 1.725, 1.721, 1.717, 1.714, 1.711,
-        1.708, 1.706, 1.703, 1.701, 1.699, 1.697)
-
-
 def read(path: Path, variant: str) -> dict[tuple[str, int], dict[str, float]]:
     """``(timing, seed) -> {column: value}`` of ``variant``'s rows."""
     with path.open(newline="") as f:
@@ -39,9 +34,9 @@ def read(path: Path, variant: str) -> dict[tuple[str, int], dict[str, float]]:
 
 
 def interval(d: np.ndarray) -> tuple[float, float, float]:
-    n = d.size
-    half = (_T90[n - 2] if n - 1 <= len(_T90) else 1.645) * d.std(ddof=1) / math.sqrt(n)
-    return float(d.mean()), float(d.mean() - half), float(d.mean() + half)
+    """Mean and 90% t-interval of the paired differences ``d`` (the report's own)."""
+    mean, lo, hi = (float(x[0]) for x in band(d[:, None], Band.CI))
+    return mean, lo, hi
 
 
 def main() -> int:
