@@ -149,27 +149,11 @@ def _plan_in_worker(request: PlanRequest) -> tuple[Plan | None, float]:
     wmap = WeedMap(field, config.map, request.log_odds)
     started = time.perf_counter()
     rng = np.random.default_rng(request.seed)
-    if isinstance(planner, InformativePlanner):
-        plan = planner.plan(
-            wmap,
-            request.state,
-            request.elapsed_s,
-            request.budget_s,
-            rng,
-            request.first_measurement_s,
-            time.perf_counter,
-            time_limit_s=request.time_limit_s,
-        )
-    else:
-        plan = planner.plan(
-            wmap,
-            request.state,
-            request.elapsed_s,
-            request.budget_s,
-            rng,
-            request.first_measurement_s,
-            time.perf_counter,
-        )
+    # only the informative planner takes a per-request time limit (the baselines have none)
+    limit = ({"time_limit_s": request.time_limit_s}
+             if isinstance(planner, InformativePlanner) else {})
+    plan = planner.plan(wmap, request.state, request.elapsed_s, request.budget_s, rng,
+                        request.first_measurement_s, time.perf_counter, **limit)
     return plan, time.perf_counter() - started
 
 
