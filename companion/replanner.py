@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import logging
 import math
 import multiprocessing
 import os
@@ -34,7 +35,7 @@ from typing import TYPE_CHECKING, Protocol, TypeVar
 import numpy as np
 
 from companion.errors import CompanionError
-from companion.workers import PLANNER_NICENESS, start_worker
+from companion.workers import PLANNER_NICENESS, lower_priority, start_worker
 from mission.experiment import PlannerKind, make_planner
 from mission.map import WeedMap
 from mission.planner import InformativePlanner
@@ -49,6 +50,8 @@ if TYPE_CHECKING:
     from mission.planner import Plan
     from mission.simulation import Planner
     from mission.trajectory import State, Trajectory
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "LeadEstimator",
@@ -137,10 +140,16 @@ class PlanSource(Protocol):
 _WORKER: tuple[Planner, Field, MissionConfig] | None = None
 
 
-def _init_worker(config: MissionConfig, kind: str, parent_pid: int) -> None:
+def _init_worker(config: MissionConfig, kind: str, parent_pid: int, nice_from_start: bool) -> None:
+    """Build the worker's planner (imports, lattice, compiled kernels: seconds of CPU). The first
+    worker of a flight is built before the vehicle streams setpoints, at the flight process's
+    priority, and only then yields (a niced start-up behind busy cores took minutes); a
+    replacement, built while the vehicle flies, yields from the start."""
     global _WORKER  # noqa: PLW0603 - one planner per worker process, built once
-    start_worker(parent_pid, PLANNER_NICENESS)
+    start_worker(parent_pid, PLANNER_NICENESS if nice_from_start else 0)
     _WORKER = (make_planner(config, kind), config.field, config)
+    if not nice_from_start:
+        lower_priority(PLANNER_NICENESS)
 
 
 def _plan_in_worker(request: PlanRequest) -> tuple[Plan | None, float]:
@@ -169,6 +178,7 @@ class PlannerWorker:
         self.config = config
         self.kind = str(PlannerKind(kind))
         self._pool: ProcessPoolExecutor | None = None
+        self._replacement = False
 
     def _ensure_pool(self) -> ProcessPoolExecutor:
         if self._pool is None:
@@ -176,18 +186,21 @@ class PlannerWorker:
                 max_workers=1,
                 mp_context=multiprocessing.get_context("spawn"),
                 initializer=_init_worker,
-                initargs=(self.config, self.kind, os.getpid()),
+                initargs=(self.config, self.kind, os.getpid(), self._replacement),
             )
+            self._replacement = True  # any later pool replaces this one, mid-flight
         return self._pool
 
     async def start(self, timeout_s: float = 60.0) -> None:
         """Start the worker and wait until its planner is built (imports, lattice)."""
         loop = asyncio.get_running_loop()
+        started = time.perf_counter()
         try:
             async with asyncio.timeout(timeout_s):
                 await loop.run_in_executor(self._ensure_pool(), _warm_up)
         except TimeoutError:
             raise PlannerError(f"planner worker did not start within {timeout_s:.0f} s") from None
+        log.info("planner worker ready after %.2f s", time.perf_counter() - started)
 
     async def plan(self, request: PlanRequest, timeout_s: float) -> tuple[Plan | None, float]:
         """One replan: the plan (``None``: nothing left to learn) and its planning time.

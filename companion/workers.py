@@ -18,7 +18,8 @@ import os
 
 from companion.orphans import die_with_parent
 
-__all__ = ["PLANNER_NICENESS", "TRIAL_NICENESS", "limit_compute_threads", "start_worker"]
+__all__ = ["PLANNER_NICENESS", "TRIAL_NICENESS", "limit_compute_threads", "lower_priority",
+           "start_worker"]
 
 #: Niceness added to the planner worker: the streamer and the detector win a contended core.
 PLANNER_NICENESS = 10
@@ -49,6 +50,12 @@ def start_worker(parent_pid: int, niceness: int) -> None:
     further, at the limit already, carries on as it is)."""
     die_with_parent(parent_pid)
     limit_compute_threads(1)
+    lower_priority(niceness)
+
+
+def lower_priority(niceness: int) -> None:
+    """Add ``niceness`` to this process's scheduling priority (a process at the limit already
+    carries on as it is)."""
     if niceness > 0 and hasattr(os, "nice"):
         with contextlib.suppress(OSError):  # at the lowest priority already: nothing to give up
             os.nice(niceness)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
+import os
+
 import numpy as np
 import pytest
 
@@ -12,6 +15,7 @@ from companion.replanner import (
     PlanRequest,
     handover_time,
 )
+from companion.workers import PLANNER_NICENESS
 from mission.config import MissionConfig
 from mission.map import WeedMap
 from mission.planner import CmaConfig, PlannerConfig
@@ -46,17 +50,26 @@ async def test_worker_plans_in_another_process_reproducibly() -> None:
     assert np.allclose(a.trajectory.state_at(0.0).position, [25.0, 25.0, 40.0])
 
 
+async def _worker_niceness(worker: PlannerWorker) -> int:
+    return await asyncio.get_running_loop().run_in_executor(worker._ensure_pool(), os.nice, 0)
+
+
 async def test_overrun_raises_and_the_worker_is_replaced() -> None:
-    # A deadline no replan can meet (a millisecond), and the replacement then answers.
+    # A deadline no replan can meet (a millisecond), and the replacement then answers. Both
+    # the first worker (built at the flight's priority) and its replacement (niced from its
+    # start) end up yielding to the flight process.
     worker = PlannerWorker(CONFIG)
+    yielding = min(os.nice(0) + PLANNER_NICENESS, 19)
     try:
         await worker.start()
+        assert await _worker_niceness(worker) == yielding
         # The planner stops inside the deadline, but not before its greedy start: a deadline
         # shorter than that (and than the round trip) is overrun.
         with pytest.raises(PlannerError, match="overran"):
             await worker.plan(request(), timeout_s=0.001)
         plan, _ = await worker.plan(request(), timeout_s=120.0)
         assert plan is not None
+        assert await _worker_niceness(worker) == yielding
     finally:
         await worker.close()
 
