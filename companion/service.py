@@ -44,7 +44,9 @@ from companion.mqtt import (
     command_link_problem,
 )
 from companion.preflight import PreflightRefusedError, raise_on_refusals
+from companion.reactions import WORKER_CLOSE_S
 from companion.records import MissionRecords, atomic_write, load_checkpoint
+from companion.replanner import PlannerError, PlannerWorker
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -244,6 +246,10 @@ def send_control(path: Path, command: str, reason: str = "local", timeout_s: flo
     return reply
 
 
+#: How often the service looks at the flight mode for the trigger (s).
+TRIGGER_POLL_S = 0.2
+
+
 class Service:
     """Connect, wait for a start, fly, wait again (see the module docstring)."""
 
@@ -261,6 +267,9 @@ class Service:
         self._preflight_aborted: str | None = None
         self._start = asyncio.Event()
         self.flights = 0
+        # The next survey's planner, started while the service waits (see _prepare_worker).
+        self._worker: PlannerWorker | None = None
+        self._warming: asyncio.Task[None] | None = None
 
     def _status(self, state: str) -> None:
         self.state = state
@@ -330,6 +339,8 @@ class Service:
                 await stack.enter_async_context(listener)
             control = ControlServer(Path(cfg.service.control_socket), self.handle)
             await stack.enter_async_context(control)
+            self._prepare_worker()
+            stack.push_async_callback(self._discard_worker)
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._watchdog(), name="systemd-watchdog")
                 if listener is not None:
@@ -424,11 +435,13 @@ class Service:
                 self._preflight = None
         records = MissionRecords(cfg.records.directory, "survey", config=cfg.raw, frame=frame,
                                  save_frames=cfg.records.save_frames)
+        worker, self._worker = self._worker, None
         self.flight = Flight(
             cfg, autopilot, camera, classifier, telemetry, records, frame, polygon,
             truth=self.truth,
             initial_map=None if resume is None else resume[0],
             spent_s=0.0 if resume is None else resume[1],
+            worker=worker,
         )
         self._status("flying")
         try:
@@ -439,6 +452,36 @@ class Service:
         finally:
             self.flight = None
             self.flights += 1
+            if worker is not None:  # the flight ends it; a flight that never began may not
+                with contextlib.suppress(Exception):
+                    async with asyncio.timeout(WORKER_CLOSE_S):
+                        await worker.close()
+            self._prepare_worker()
+
+    def _prepare_worker(self) -> None:
+        """Start the next survey's planner worker now: its imports, lattice and compiled kernels
+        take seconds of CPU (tens on a busy computer), and a survey started by the trigger mode
+        would otherwise hover that long before its first plan."""
+        if self._worker is not None:
+            return
+        worker = self._worker = PlannerWorker(self.config.planning, self.config.mission.planner)
+
+        async def warm() -> None:
+            try:
+                await worker.start()
+            except PlannerError as exc:
+                log.warning("planner worker: %s; the next survey starts it again", exc)
+
+        self._warming = asyncio.ensure_future(warm())
+
+    async def _discard_worker(self) -> None:
+        if self._warming is not None:
+            self._warming.cancel()
+        worker, self._worker = self._worker, None
+        if worker is not None:
+            with contextlib.suppress(Exception):
+                async with asyncio.timeout(WORKER_CLOSE_S):
+                    await worker.close()
 
     async def _trigger(self, autopilot: Autopilot) -> None:
         """Start when the pilot switches the flying vehicle into the trigger mode."""
@@ -446,14 +489,23 @@ class Service:
         if mode is None:
             return
         was = autopilot.status().flight_mode
+        # Switched into the mode while the service was ready, and still in it: a start once the
+        # vehicle is also in the air (the in-air flag may trail the mode by a sample). A switch
+        # while a survey runs (its own end in Hold, say) starts nothing.
+        entered = False
         while True:
-            await asyncio.sleep(0.2)
+            await asyncio.sleep(TRIGGER_POLL_S)
             status = autopilot.status()
-            if (status.flight_mode == mode and was != mode and status.in_air
-                    and self.flight is None and self.state == "ready"):
+            ready = self.flight is None and self.state == "ready"
+            if status.flight_mode != mode:
+                entered = False
+            elif was != mode:
+                entered = ready
+            was = status.flight_mode
+            if entered and ready and status.in_air:
+                entered = False
                 log.info("trigger: the pilot switched to %s", mode)
                 self._start.set()
-            was = status.flight_mode
 
     async def _mqtt_commands(self, listener: MqttCommandListener) -> None:
         while True:

@@ -332,3 +332,62 @@ def test_an_abort_during_the_pre_flight_checks_acts_at_once(tmp_path: Path) -> N
     took, state = asyncio.run(main())
     assert took < 1.0 and state == "aborted before arming"
     assert missions(tmp_path) == []  # no survey was started, so no records
+
+
+class _ScriptedVehicle:
+    """``status()`` walks through (flight mode, in air) pairs, one per trigger poll."""
+
+    def __init__(self, script: list[tuple[str, bool]]) -> None:
+        self.script, self.polls = script, 0
+
+    def status(self) -> Any:
+        from types import SimpleNamespace
+
+        mode, in_air = self.script[min(self.polls, len(self.script) - 1)]
+        self.polls += 1
+        return SimpleNamespace(flight_mode=mode, in_air=in_air)
+
+
+def _starts(tmp_path: Path, script: list[tuple[str, bool]],
+            flying_polls: range = range(0)) -> list[int]:
+    """The polls at which the trigger asks for a start; a survey flies during ``flying_polls``."""
+    from unittest import mock
+
+    from companion.config import load_flight_config
+    from companion.service import Service
+
+    config = load_flight_config(service_config(tmp_path, 1, trigger_mode="HOLD"))
+    service = Service(config)
+    service.state = "ready"
+    vehicle = _ScriptedVehicle(script)
+    starts: list[int] = []
+
+    async def main() -> None:
+        task = asyncio.create_task(service._trigger(vehicle))  # type: ignore[arg-type]
+        while vehicle.polls < len(script) + 2:
+            service.state = "flying" if vehicle.polls in flying_polls else "ready"
+            if service._start.is_set():
+                starts.append(vehicle.polls - 1)
+                service._start.clear()
+            await asyncio.sleep(0)
+        task.cancel()
+
+    with mock.patch("companion.service.TRIGGER_POLL_S", 0.0):
+        asyncio.run(main())
+    return starts
+
+
+def test_the_trigger_waits_for_an_in_air_flag_that_trails_the_switch(tmp_path: Path) -> None:
+    """The switch into the trigger mode is seen a poll before the in-air flag: still a start,
+    and only one."""
+    script = [("TAKEOFF", False), ("TAKEOFF", True), ("HOLD", False), ("HOLD", True),
+              ("HOLD", True), ("HOLD", True)]
+    assert _starts(tmp_path, script) == [3]
+
+
+def test_the_trigger_ignores_a_switch_during_a_survey_then_starts_on_a_new_one(
+        tmp_path: Path) -> None:
+    """A survey that ends in Hold starts no new one; leaving Hold and coming back does."""
+    script = [("OFFBOARD", True), ("HOLD", True), ("HOLD", True), ("HOLD", True),
+              ("POSCTL", True), ("HOLD", True), ("HOLD", True)]
+    assert _starts(tmp_path, script, flying_polls=range(3)) == [5]
