@@ -448,9 +448,11 @@ class MavsdkAutopilot:
         )
 
     async def _confirm_mode(self, what: str, accept: Callable[[str], bool], since_s: float) -> None:
+        """Until the vehicle has reported an accepted mode since ``since_s`` (the command was
+        sent): one it left again at once (the pilot switching on) still confirms the command."""
         await self._wait_until(
             what,
-            lambda: accept(self._cache.flight_mode),
+            lambda: any(accept(mode) for mode in self._cache.modes_since(since_s)),
             self.command_timeout_s,
             since_s=since_s,
         )

@@ -39,6 +39,10 @@ STATUSTEXT_KEEP = 20
 HOME_MOVED_M = 0.5
 
 
+#: Flight mode changes remembered (a command's confirmation looks at those since it was sent).
+MODES_KEPT = 32
+
+
 class HomeUpdate(enum.Enum):
     """What a home position sample did to the cache."""
 
@@ -95,6 +99,7 @@ class TelemetryCache:
         self.last_update_s = 0.0
         self._stream_times_s: dict[str, float] = {}
         self._status_texts: deque[tuple[float, str]] = deque(maxlen=status_text_keep)
+        self._modes: deque[tuple[float, str]] = deque(maxlen=MODES_KEPT)
 
     # --- the reference ------------------------------------------------------------------------
 
@@ -169,6 +174,20 @@ class TelemetryCache:
         (None if not finite)."""
         percent = _finite_or_none(remaining_percent)
         self.battery_remaining = None if percent is None else min(1.0, max(0.0, percent / 100.0))
+
+    def note_mode(self, time_s: float, mode: str) -> None:
+        """The flight mode reported at ``time_s``; a change is remembered (the newest
+        ``MODES_KEPT``), so that a mode held only briefly still counts as seen."""
+        if mode != self.flight_mode or not self._modes:
+            self._modes.append((time_s, mode))
+        self.flight_mode = mode
+
+    def modes_since(self, time_s: float) -> list[str]:
+        """The modes the vehicle has reported since ``time_s``: the one it was in then, and
+        every one it changed to after."""
+        seen = [mode for t, mode in self._modes if t >= time_s]
+        before = [mode for t, mode in self._modes if t < time_s]
+        return ([before[-1]] if before else []) + seen
 
     def add_status_text(self, time_s: float, text: str) -> None:
         """A status text the vehicle sent at ``time_s`` (the newest ``status_text_keep`` kept)."""

@@ -186,7 +186,7 @@ class TelemetryStreams:
         return self._cache.battery_remaining is not None
 
     def _on_flight_mode(self, mode: Any) -> None:
-        self._cache.flight_mode = str(getattr(mode, "name", mode))
+        self._cache.note_mode(self._stamp(), str(getattr(mode, "name", mode)))
 
     def _on_armed(self, armed: bool) -> None:
         self._cache.armed = bool(armed)

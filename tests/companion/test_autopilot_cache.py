@@ -536,3 +536,18 @@ def test_each_stream_has_its_age_and_a_dropped_sample_does_not_freshen_it() -> N
     cache.note_stream("position_velocity_ned", 2.0)
     assert cache.stream_ages_s(5.0) == {"battery": 4.0, "position_velocity_ned": 3.0}
     assert dict(cache.status().stream_times_s) == {"battery": 1.0, "position_velocity_ned": 2.0}
+
+
+def test_a_mode_held_only_briefly_still_counts_as_seen_since_a_command() -> None:
+    """A command's confirmation asks which modes the vehicle reported since it was sent: Return
+    seen for one heartbeat, then the pilot's Hold, still confirms the return."""
+    cache = TelemetryCache(FIELD_FRAME)
+    assert cache.modes_since(0.0) == []
+    for t, mode in [(1.0, "OFFBOARD"), (1.1, "OFFBOARD"), (2.05, "RETURN_TO_LAUNCH"),
+                    (2.15, "HOLD"), (2.25, "HOLD")]:
+        cache.note_mode(t, mode)
+    assert cache.flight_mode == "HOLD"
+    assert cache.modes_since(2.0) == ["OFFBOARD", "RETURN_TO_LAUNCH", "HOLD"]
+    assert cache.modes_since(2.1) == ["RETURN_TO_LAUNCH", "HOLD"]  # the mode it was in then
+    assert cache.modes_since(3.0) == ["HOLD"]
+    assert cache.modes_since(0.5) == ["OFFBOARD", "RETURN_TO_LAUNCH", "HOLD"]
