@@ -200,6 +200,9 @@ class PlannerWorker:
                 await loop.run_in_executor(self._ensure_pool(), _warm_up)
         except TimeoutError:
             raise PlannerError(f"planner worker did not start within {timeout_s:.0f} s") from None
+        except BrokenProcessPool as exc:
+            self._discard_pool()
+            raise PlannerError("planner worker process died while starting") from exc
         log.info("planner worker ready after %.2f s", time.perf_counter() - started)
 
     async def plan(self, request: PlanRequest, timeout_s: float) -> tuple[Plan | None, float]:
@@ -231,9 +234,9 @@ class PlannerWorker:
             pool.shutdown(wait=False, cancel_futures=True)
 
     async def close(self) -> None:
-        pool, self._pool = self._pool, None
-        if pool is not None:
-            await asyncio.get_running_loop().run_in_executor(None, pool.shutdown)
+        """End the worker now: a planner has nothing to save, and a graceful shutdown would wait
+        for a plan (or a start-up) in progress."""
+        self._discard_pool()
 
 
 #: Of the worker's deadline, the part the planner may spend (the rest: transfer, a slow start).
