@@ -254,7 +254,7 @@ def command_link_problem(config: TelemetryConfig) -> str | None:
     if config.insecure and config.loopback:
         return None
     missing = [what for what, value in (("TLS (telemetry.tls_ca_file)", config.tls_ca_file),
-                                        ("a user name (telemetry.username)", config.username))
+                                        ("user name (telemetry.username)", config.username))
                if value is None]
     if not missing:
         return None
