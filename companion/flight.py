@@ -45,8 +45,6 @@ from companion.reactions import (
     end_reaction,
     execute_reaction,
     refuse_invalid_plan,
-    taken_over,
-    unless_aborted,
 )
 from companion.replanner import (
     LeadEstimator,
@@ -60,6 +58,7 @@ from companion.replanner import (
 )
 from companion.reporting import progress_of, telemetry_task
 from companion.safety import Geofence, Reaction, SafetyMonitor
+from companion.start_steps import StartSteps
 from companion.streamer import SetpointStreamer, setpoint_at
 from companion.summary import FlightSummary, records_status
 from mission.map import WeedMap
@@ -141,6 +140,9 @@ class Flight:
         self._last_result: Any = None
         self._controls: asyncio.Queue[tuple[str, str]] = asyncio.Queue()
         self._pauses = Pauses()
+        self._steps = StartSteps(autopilot, self._controls, config.mission, self._event, clock,
+                                 self._pauses)
+        self._phase: str | None = None  # "survey", then "ending"; before: the step's
 
     # --- control from outside (the service) ----------------------------------------------------
 
@@ -158,6 +160,13 @@ class Flight:
     @property
     def paused(self) -> bool:
         return self._pauses.paused
+
+    @property
+    def phase(self) -> str:
+        """What the flight is doing: a step before the survey (``pre-arm``, ``planner start``,
+        ``arm``, ``take-off``, ``first plan``, ``offboard start``), ``survey``, or ``ending``
+        (the reaction: return, land, hold or release)."""
+        return self._phase or self._steps.phase
 
     def _apply_control(self, kind: str, reason: str) -> None:
         if kind == "abort":
@@ -180,14 +189,11 @@ class Flight:
             self._current = (self._current[0], now)  # plan on from the hover, now
             self._event("resumed")
 
-    async def _start_step(self, step: Coroutine[Any, Any, T], phase: str,
+    async def _start_step(self, make_step: Callable[[], Coroutine[Any, Any, T]], phase: str,
                           modes: frozenset[str] | None = None) -> T:
-        """One step before the survey's tasks run, ended at once by an abort, and, with
-        ``modes``, by a flight mode outside them and the mode at its start (the pilot took over)
-        or a disarm (:func:`companion.reactions.unless_aborted`)."""
-        watch = None if modes is None else taken_over(self.autopilot, modes)
-        return await unless_aborted(step, phase, self._controls, self.autopilot,
-                                    self.config.mission.end_action, self._event, watch)
+        """One step before the survey's tasks run, watched for abort, pause and, with
+        ``modes``, the pilot (:class:`companion.start_steps.StartSteps`)."""
+        return await self._steps.run(make_step, phase, modes)
 
     # --- the whole flight ----------------------------------------------------------------------
 
@@ -197,25 +203,10 @@ class Flight:
         cfg = self.config
         ap = self.autopilot
         self._event("flight_started", vehicle=getattr(ap, "url", cfg.vehicle.url))
-        try:
-            await self._start_step(ap.wait_ready(cfg.vehicle.ready_timeout_s), "pre-arm")
-            await self._start_step(self.worker.start(), "planner start")
-        except SurveyEnded as ended:  # aborted on the ground: nothing to make safe
-            return await self._ended_before_survey(ended)
-        self._event("vehicle_ready")
         self.summary.entropy_start = self.summary.entropy_end = self.map.entropy()
-        status = ap.status()
         try:
-            if not status.in_air:
-                if not cfg.mission.arm:
-                    raise VehicleError("the vehicle is on the ground and [mission] arm = false")
-                await self._start_step(ap.arm(), "arm")
-                self._event("armed")
-                await self._start_step(ap.takeoff(cfg.mission.takeoff_altitude_m,
-                                                  cfg.vehicle.takeoff_timeout_s), "take-off",
-                                       frozenset({"TAKEOFF", "HOLD"}))
-                self._event("took_off", altitude_m=cfg.mission.takeoff_altitude_m)
-        except SurveyEnded as ended:  # stopped while arming or taking off
+            await self._steps.launch(cfg.vehicle, self.worker.start)
+        except SurveyEnded as ended:  # stopped on the ground, arming or taking off
             return await self._ended_before_survey(ended)
         try:
             reason, reaction = await self._survey()
@@ -259,10 +250,11 @@ class Flight:
             raise VehicleError("no position from the vehicle after take-off")
         self._survey_start = self.clock()
         self._next_capture = self._survey_start
+        self._pauses.total_s = 0.0  # the budget clock starts here: earlier pauses do not count
         self._event("survey_started", position_m=pose.position_m.tolist())
         start = State.at_rest(np.asarray(pose.position_m, dtype=np.float64))
         try:  # hovering meanwhile: a failed or late first plan is tried again
-            plan = await self._start_step(with_retries(
+            plan = await self._start_step(lambda: with_retries(
                 lambda: self._request(start, self.spent_s), cfg.replanning.first_plan_attempts,
                 self._planner_failed), "first plan", frozenset({"HOLD"}))
         except PlannerError as exc:
@@ -272,11 +264,12 @@ class Flight:
             return "nothing left to learn", end_reaction(self.config.mission.end_action)
         refuse_invalid_plan(self.fence, plan.trajectory, self.config.safety)  # before offboard
         first = setpoint_at(plan.trajectory, 0.0)
-        await self._start_step(ap.start_offboard(self.fence.clamp(first)[0]), "offboard start",
-                               frozenset({"HOLD", "OFFBOARD"}))
+        await self._start_step(lambda: ap.start_offboard(self.fence.clamp(first)[0]),
+                               "offboard start", frozenset({"HOLD", "OFFBOARD"}))
         now = self.clock()
         self._swap(plan, now)
         self._event("offboard_started")
+        self._phase = "survey"
         ended: SurveyEnded | None = None
         try:
             async with asyncio.TaskGroup() as tg:
@@ -508,6 +501,7 @@ class Flight:
     async def _make_safe(self, reaction: Reaction, reason: str) -> None:
         """Tell the vehicle what to do next first; only then stop the planner (with a deadline)
         and wait for the landing (``companion.reactions``)."""
+        self._phase = "ending"
         self._event("survey_ended", reason=reason, reaction=reaction.value)
         self.summary.reaction = reaction.value
         self.streamer.stop()

@@ -15,14 +15,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any
 
 from companion.config import EndAction
 from companion.errors import VehicleError
 from companion.safety import Reaction
 
 if TYPE_CHECKING:
-    from collections.abc import Awaitable, Callable, Coroutine
+    from collections.abc import Awaitable, Callable
 
     from companion.config import MissionSection
     from companion.geofence import Geofence
@@ -33,13 +33,7 @@ if TYPE_CHECKING:
 
 __all__ = ["CONFIRM_S", "MODE_OF", "WORKER_CLOSE_S", "SurveyEnded", "check_budget_and_pause",
            "check_setpoint_errors",
-           "end_reaction", "execute_reaction", "refuse_invalid_plan", "taken_over",
-           "unless_aborted"]
-
-T = TypeVar("T")
-
-#: How often a step before the survey looks whether someone else took the vehicle over.
-WATCH_S = 0.1
+           "end_reaction", "execute_reaction", "refuse_invalid_plan"]
 
 #: How long telemetry may take to show the commanded mode when the command's answer was lost.
 CONFIRM_S = 2.0
@@ -86,26 +80,6 @@ def check_setpoint_errors(streamer: SetpointStreamer, safety: SafetyConfig) -> N
     if errors >= safety.setpoint_error_limit:
         raise SurveyEnded(f"setpoint_fault: {errors} setpoints in a row not sent "
                           f"(last: {streamer.last_error})", safety.invalid_plan_reaction)
-
-
-def taken_over(autopilot: Autopilot, modes: frozenset[str]) -> Callable[[], SurveyEnded | None]:
-    """A ``watch`` for :func:`unless_aborted`: RELEASE once the flight mode is neither one of
-    ``modes`` nor the one the step started in, or the vehicle armed at the start is disarmed
-    (the pilot, or the autopilot's failsafe, has the vehicle: the companion must not fight it)."""
-    start = autopilot.status()
-    allowed = modes | {start.flight_mode}
-
-    def watch() -> SurveyEnded | None:
-        status = autopilot.status()
-        if start.armed and not status.armed:
-            return SurveyEnded("disarmed: the vehicle was disarmed before the survey began",
-                               Reaction.RELEASE)
-        if status.flight_mode not in allowed:
-            return SurveyEnded(f"mode_changed: flight mode is {status.flight_mode}: someone else "
-                               "has control; the companion hands it back", Reaction.RELEASE)
-        return None
-
-    return watch
 
 
 def end_reaction(action: EndAction) -> Reaction:
@@ -160,59 +134,46 @@ async def execute_reaction(
     if before_landing is not None:
         await before_landing()
     if reaction in (Reaction.RETURN, Reaction.LAND):
-        try:
-            await autopilot.wait_landed(land_timeout_s)
-            event("landed")
-        except VehicleError as exc:
-            event("landing_not_confirmed", error=str(exc))
+        await _wait_landed(autopilot, reaction, event, land_timeout_s)
 
 
-async def unless_aborted(
-    step: Coroutine[Any, Any, T],
-    phase: str,
-    controls: asyncio.Queue[tuple[str, str]],
-    autopilot: Autopilot,
-    end_action: EndAction,
-    event: Callable[..., Any],
-    watch: Callable[[], SurveyEnded | None] | None = None,
-) -> T:
-    """Run one step before the survey's tasks (arm, take-off, first plan, offboard start) while
-    watching ``controls``: an abort cancels the step at once and raises ``SurveyEnded`` with the
-    reaction (the end action in the air, land an armed vehicle on the ground, else release).
-    Pause and resume are put back for the survey. ``watch``, polled every 0.1 s, returns the
-    ``SurveyEnded`` of a vehicle that someone else has taken over (the pilot's mode change), which
-    cancels the step and is raised."""
-    task = asyncio.ensure_future(step)
-    held: list[tuple[str, str]] = []
+#: The modes a vehicle carrying out each reaction may pass through (PX4 lands at the end of
+#: a return in Land, or within Return itself).
+REACTION_MODES = {Reaction.RETURN: frozenset({"RETURN_TO_LAUNCH", "LAND"}),
+                  Reaction.LAND: frozenset({"LAND"})}
+#: A mode outside the reaction's, seen this long, means the pilot (or PX4) has the vehicle.
+TAKEN_OVER_S = 0.3
+
+
+async def _wait_landed(autopilot: Autopilot, reaction: Reaction, event: Callable[..., Any],
+                       timeout_s: float) -> None:
+    """Until the vehicle is down, or someone else has it (a mode outside the reaction's for
+    ``TAKEN_OVER_S``: the companion then stops waiting, and never commands it again)."""
+    landing = asyncio.ensure_future(autopilot.wait_landed(timeout_s))
+    modes = REACTION_MODES[reaction]
+    outside_since: float | None = None
     try:
         while True:
-            getter = asyncio.ensure_future(controls.get())
-            done, _ = await asyncio.wait({task, getter}, return_when=asyncio.FIRST_COMPLETED,
-                                         timeout=None if watch is None else WATCH_S)
-            ended = None if watch is None or task in done else watch()
-            if ended is not None:
-                getter.cancel()
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await task
-                event("taken_over_before_survey", phase=phase, reason=ended.reason)
-                raise ended
-            if getter in done:
-                kind, reason = getter.result()
-                if kind == "abort":
-                    task.cancel()
-                    with contextlib.suppress(asyncio.CancelledError, Exception):
-                        await task
-                    status = autopilot.status()
-                    reaction = (end_reaction(end_action) if status.in_air
-                                else Reaction.LAND if status.armed else Reaction.RELEASE)
-                    event("aborted_before_survey", phase=phase, reason=reason)
-                    raise SurveyEnded(f"aborted: {reason} (during {phase})", reaction)
-                held.append((kind, reason))
-            else:
-                getter.cancel()
-            if task in done:
-                return task.result()
+            done, _ = await asyncio.wait({landing}, timeout=0.1)
+            if done:
+                try:
+                    landing.result()
+                    event("landed")
+                except VehicleError as exc:
+                    event("landing_not_confirmed", error=str(exc))
+                return
+            status = autopilot.status()
+            now = asyncio.get_running_loop().time()
+            if (status.flight_mode in modes or status.flight_mode == "UNKNOWN"
+                    or not status.in_air):
+                outside_since = None
+            elif outside_since is None:
+                outside_since = now
+            elif now - outside_since >= TAKEN_OVER_S:
+                event("taken_over_while_landing", mode=status.flight_mode)
+                return
     finally:
-        for control in held:
-            controls.put_nowait(control)
+        if not landing.done():
+            landing.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await landing

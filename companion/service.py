@@ -281,6 +281,9 @@ class Service:
         flight = self.flight
         flying = flight is not None
         if command == "status":
+            if flight is not None:
+                return {"ok": True, "state": self.state, "phase": flight.phase,
+                        "paused": flight.paused}
             return {"ok": True, "state": self.state}
         if command == "start":
             if flying:
@@ -296,6 +299,13 @@ class Service:
             return {"ok": True, "state": self.state, "accepted": command}
         if flight is None:
             return {"ok": False, "state": self.state, "error": f"no survey to {command}"}
+        if flight.phase == "ending" and command in ("abort", "pause", "resume"):
+            # the vehicle already has its next state (return, land, hold, or the pilot has it)
+            ended = (f"the survey has ended ({flight.summary.outcome}); "
+                     f"reaction: {flight.summary.reaction}")
+            if command == "abort":
+                return {"ok": True, "state": self.state, "phase": flight.phase, "note": ended}
+            return {"ok": False, "state": self.state, "phase": flight.phase, "error": ended}
         if command == "abort":
             flight.abort(reason)
         elif command == "pause":

@@ -507,6 +507,102 @@ def test_a_pause_longer_than_its_limit_ends_the_survey(tmp_path: Path) -> None:
     assert 120.0 < ended["time_s"] - paused["time_s"] < 121.0
 
 
+@pytest.mark.parametrize("phase", ["pre-arm", "take-off", "first plan"])
+def test_a_pause_before_the_survey_acts_at_once_and_the_flight_goes_on_after_resume(
+    tmp_path: Path, phase: str
+) -> None:
+    """Pause during a step before the survey: within a second the vehicle holds (in the air) or
+    nothing is armed (on the ground); it stays so until resume, then the step runs again and the
+    survey spends its whole budget (a pause never counts against it)."""
+    times: dict[str, float] = {}
+    during: dict[str, Any] = {}
+
+    async def inject(rig: Rig) -> None:
+        loop = asyncio.get_running_loop()
+        await await_until(lambda: rig.flight.phase == phase, 120.0, f"the {phase} phase",
+                          period_s=0.01)
+        if phase == "take-off":
+            await await_until(lambda: rig.autopilot.position_m[2] > 2.0, 30.0, "climbing")
+        times["asked"] = loop.time()
+        rig.flight.pause()
+        await await_until(lambda: rig.flight.paused, 1.0, "paused", period_s=0.01)
+        await asyncio.sleep(15.0)
+        during["speed"] = rig.autopilot.speed_m_s()
+        during["armed"] = rig.autopilot.armed
+        during["mode"] = rig.autopilot.mode
+        during["phase"] = rig.flight.phase
+        times["resumed"] = loop.time()
+        rig.flight.resume()
+
+    rig = fly(tmp_path, inject, ready_after_s=10.0, planner={"planning_time_s": 3.0})
+    s, ap = rig.summary, rig.autopilot
+    assert s is not None and s.outcome == "budget spent", s
+    assert during["phase"] == phase
+    paused = next(e for e in rig.events if e["type"] == "paused")
+    resumed = next(e for e in rig.events if e["type"] == "resumed")
+    assert paused["fields"]["phase"] == resumed["fields"]["phase"] == phase
+    assert paused["time_s"] - times["asked"] < 1.0
+    if phase == "pre-arm":
+        assert not during["armed"]
+        assert min(c.time_s for c in ap.commands if c.name == "arm") > times["resumed"]
+    else:
+        hold = next(c for c in ap.commands if c.name == "hold" and c.time_s >= times["asked"])
+        assert hold.time_s - times["asked"] < 1.0
+        assert during["mode"] == "HOLD" and during["speed"] < 0.1
+    # the budget clock ran only while surveying: a pause during the first plan is not spent
+    assert s.survey_time_s == pytest.approx(
+        BUDGET_S + (times["resumed"] - times["asked"] if phase == "first plan" else 0.0),
+        abs=1.0)
+
+
+def test_a_pause_in_the_take_off_never_resumed_ends_in_the_end_action(tmp_path: Path) -> None:
+    async def inject(rig: Rig) -> None:
+        await await_until(lambda: rig.flight.phase == "take-off", 120.0, "take-off")
+        rig.flight.pause()
+
+    rig = fly(tmp_path, inject)
+    s = rig.summary
+    assert s is not None and s.outcome == (
+        "paused longer than mission.max_pause_s = 120 s (during take-off)"), s
+    assert s.reaction == "return" and rig.autopilot.command_names()[-1] == "return_to_launch"
+    assert "took_off" not in rig.kinds()
+
+
+def test_the_pilot_taking_over_during_a_pause_releases_control(tmp_path: Path) -> None:
+    async def inject(rig: Rig) -> None:
+        await await_until(lambda: rig.flight.phase == "take-off", 120.0, "take-off")
+        rig.flight.pause()
+        await asyncio.sleep(5.0)
+        rig.autopilot.pilot_sets_mode("POSCTL")
+
+    rig = fly(tmp_path, inject, settle=False)
+    s = rig.summary
+    assert s is not None and s.outcome.startswith("mode_changed"), s
+    assert s.reaction == "release"
+
+
+def test_the_pilot_taking_the_vehicle_during_the_return_is_left_alone(tmp_path: Path) -> None:
+    """The survey's return is under way when the pilot switches mode: the companion stops
+    waiting for the landing at once and commands nothing more."""
+    times: dict[str, float] = {}
+
+    async def inject(rig: Rig) -> None:
+        await await_until(lambda: rig.autopilot.mode == "RETURN_TO_LAUNCH", 120.0, "returning")
+        await asyncio.sleep(1.0)
+        times["pilot"] = asyncio.get_running_loop().time()
+        rig.autopilot.pilot_sets_mode("POSCTL")
+
+    rig = fly(tmp_path, inject, settle=False)
+    s = rig.summary
+    assert s is not None and s.outcome == "budget spent" and s.reaction == "return"
+    taken = next(e for e in rig.events if e["type"] == "taken_over_while_landing")
+    assert taken["fields"]["mode"] == "POSCTL"
+    assert taken["time_s"] - times["pilot"] < 1.0
+    assert commands_after(rig, times["pilot"]) == []
+    assert "landed" not in rig.kinds()
+    assert rig.autopilot.mode == "POSCTL"
+
+
 # --- invalid plans and setpoints -----------------------------------------------------------
 
 
