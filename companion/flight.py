@@ -48,6 +48,7 @@ from companion.reactions import (
 )
 from companion.replanner import (
     LeadEstimator,
+    PlanAhead,
     PlannerError,
     PlannerWorker,
     PlanRequest,
@@ -56,7 +57,7 @@ from companion.replanner import (
     time_limit_until,
     with_retries,
 )
-from companion.reporting import progress_of, telemetry_task
+from companion.reporting import publish_plan, telemetry_task
 from companion.safety import Geofence, Reaction, SafetyMonitor
 from companion.start_steps import StartSteps
 from companion.streamer import SetpointStreamer, setpoint_at
@@ -143,6 +144,7 @@ class Flight:
         self._steps = StartSteps(autopilot, self._controls, config.mission, self._event, clock,
                                  self._pauses)
         self._phase: str | None = None  # "survey", then "ending"; before: the step's
+        self._ahead = PlanAhead()  # the first plan, asked for during the climb
 
     # --- control from outside (the service) ----------------------------------------------------
 
@@ -205,9 +207,12 @@ class Flight:
         self._event("flight_started", vehicle=getattr(ap, "url", cfg.vehicle.url))
         self.summary.entropy_start = self.summary.entropy_end = self.map.entropy()
         try:
-            await self._steps.launch(cfg.vehicle, self.worker.start)
+            await self._steps.launch(cfg.vehicle, self.worker.start, self._plan_during_climb)
         except SurveyEnded as ended:  # stopped on the ground, arming or taking off
             return await self._ended_before_survey(ended)
+        except BaseException:
+            self._ahead.drop()
+            raise
         try:
             reason, reaction = await self._survey()
         except SurveyEnded as ended:  # stopped before the survey's tasks began
@@ -234,6 +239,7 @@ class Flight:
         return self.summary
 
     async def _ended_before_survey(self, ended: SurveyEnded) -> FlightSummary:
+        self._ahead.drop()
         self.summary.outcome = ended.reason
         try:
             await self._make_safe(ended.reaction, ended.reason)
@@ -253,10 +259,21 @@ class Flight:
         self._pauses.total_s = 0.0  # the budget clock starts here: earlier pauses do not count
         self._event("survey_started", position_m=pose.position_m.tolist())
         start = State.at_rest(np.asarray(pose.position_m, dtype=np.float64))
-        try:  # hovering meanwhile: a failed or late first plan is tried again
-            plan = await self._start_step(lambda: with_retries(
-                lambda: self._request(start, self.spent_s), cfg.replanning.first_plan_attempts,
-                self._planner_failed), "first plan", frozenset({"HOLD"}))
+
+        async def first_plan() -> Plan | None:  # hovering meanwhile: tried again if it fails
+            attempts = cfg.replanning.first_plan_attempts
+            try:
+                early = await self._ahead.take(start.position)
+            except PlannerError as exc:  # the request made during the climb was the first try
+                self._planner_failed(exc)
+                early, attempts = None, attempts - 1
+                if attempts == 0:
+                    raise
+            return early if early is not None else await with_retries(
+                lambda: self._request(start, self.spent_s), attempts, self._planner_failed)
+
+        try:
+            plan = await self._start_step(first_plan, "first plan", frozenset({"HOLD"}))
         except PlannerError as exc:
             return (f"planner_failed: no first plan in {cfg.replanning.first_plan_attempts} "
                     f"attempts ({exc})", end_reaction(cfg.mission.end_action))
@@ -277,7 +294,7 @@ class Flight:
                 tg.create_task(self._planner_loop(), name="planner")
                 tg.create_task(self._capture_loop(), name="capture")
                 tg.create_task(self._classify_loop(), name="classify-map")
-                tg.create_task(self._telemetry_loop(), name="telemetry")
+                tg.create_task(telemetry_task(self), name="telemetry")
                 tg.create_task(self._watchdog(), name="watchdog")
         except* SurveyEnded as group:
             signal = group.exceptions[0]
@@ -325,6 +342,16 @@ class Flight:
                     nothing_left=plan is None)
         return plan
 
+    def _plan_during_climb(self) -> None:
+        """As the take-off begins, ask for the first plan from where the climb ends (at rest,
+        the take-off altitude above where the vehicle stands): it is ready when the vehicle is,
+        instead of the vehicle hovering for a planning time (seconds on a busy computer)."""
+        pose = self.autopilot.pose()
+        if pose is not None:
+            top = np.asarray(pose.position_m, dtype=np.float64).copy()
+            top[2] += self.config.mission.takeoff_altitude_m
+            self._ahead.ask(top, self._request(State.at_rest(top), self.spent_s))
+
     def _planner_failed(self, exc: PlannerError) -> None:
         self.summary.planner_failures += 1
         self._event("planner_failed", error=str(exc))
@@ -335,23 +362,7 @@ class Flight:
         self.streamer.set_trajectory(traj, start_s)
         self._current = (traj, start_s)
         self.summary.replans += 1
-        times = np.linspace(0.0, traj.duration_s, max(2, int(traj.duration_s) + 1))
-        d = plan.diagnostics
-        self.telemetry.publish(topics.TOPIC_PLAN, topics.plan_payload(
-            time_s=self.clock(),
-            plan_index=self.summary.replans,
-            start_time_s=start_s,
-            duration_s=traj.duration_s,
-            viewpoints_m=plan.viewpoints,
-            path_m=traj.positions(times),
-            path_times_s=times,
-            planning_time_s=d.planning_time_s,
-            evaluations=d.evaluations,
-            measurement_times_s=plan.measurement_times_s,
-            objective_before=d.objective_before,
-            objective_after=d.objective_after,
-            frame=self.frame,
-        ))
+        publish_plan(self, plan, start_s)
 
     async def _planner_loop(self) -> None:
         lead = LeadEstimator(initial_s=self.config.replanning.initial_lead_s)
@@ -474,12 +485,6 @@ class Flight:
                                     detections=classification.detections)
         except CompanionError as exc:
             self._event("records_failed", error=str(exc))
-
-    async def _telemetry_loop(self) -> None:
-        await telemetry_task(self)
-
-    def _progress(self) -> dict[str, Any]:
-        return progress_of(self)
 
     async def _watchdog(self) -> None:
         budget = self.config.mission.budget_s

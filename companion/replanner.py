@@ -54,7 +54,9 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "PLAN_AHEAD_TOLERANCE_M",
     "LeadEstimator",
+    "PlanAhead",
     "PlanRequest",
     "PlanSource",
     "PlannerError",
@@ -283,3 +285,38 @@ def _within_deadline(request: PlanRequest, config: MissionConfig, timeout_s: flo
 def next_measurement_offset(now_s: float, next_due_s: float) -> float:
     """Seconds from ``now_s`` until the camera is next due (0 if overdue)."""
     return max(next_due_s - now_s, 0.0) if math.isfinite(next_due_s) else 0.0
+
+
+#: A plan asked for ahead is flown if the vehicle is this close to where it starts (m).
+PLAN_AHEAD_TOLERANCE_M = 1.0
+
+
+class PlanAhead:
+    """A plan asked for before the vehicle is where it starts (the first plan, during the
+    climb): flown only if the vehicle ends up within ``tolerance_m`` of its start."""
+
+    def __init__(self, tolerance_m: float = PLAN_AHEAD_TOLERANCE_M) -> None:
+        self.tolerance_m = tolerance_m
+        self._pending: tuple[NDArray[np.float64], asyncio.Future[Plan | None]] | None = None
+
+    def ask(self, start_m: NDArray[np.float64], request: Awaitable[Plan | None]) -> None:
+        """Start ``request`` (a plan from rest at ``start_m``) now."""
+        self.drop()
+        self._pending = (start_m, asyncio.ensure_future(request))
+
+    async def take(self, here_m: NDArray[np.float64]) -> Plan | None:
+        """The plan asked for, if there is one and the vehicle (at ``here_m``) is at its start;
+        ``None`` otherwise. Raises the request's ``PlannerError``."""
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return None
+        start_m, task = pending
+        if float(np.linalg.norm(start_m - here_m)) > self.tolerance_m:
+            task.cancel()
+            return None
+        return await task
+
+    def drop(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending[1].cancel()

@@ -1,4 +1,5 @@
-"""The flight's ``telemetry`` task: the flown track, vehicle state and progress, the map image."""
+"""The flight's ``telemetry`` task (the flown track, vehicle state and progress, the map image)
+and the plan as it is swapped in."""
 
 from __future__ import annotations
 
@@ -6,12 +7,38 @@ import asyncio
 import math
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from companion import mqtt as topics
 
 if TYPE_CHECKING:
     from companion.flight import Flight
+    from mission.planner import Plan
 
-__all__ = ["progress_of", "telemetry_task"]
+__all__ = ["progress_of", "publish_plan", "telemetry_task"]
+
+
+def publish_plan(flight: Flight, plan: Plan, start_s: float) -> None:
+    """The plan just swapped in (to start at ``start_s``), on the plan topic: its viewpoints, its
+    path sampled every second, its measurement times and how it was found."""
+    traj = plan.trajectory
+    times = np.linspace(0.0, traj.duration_s, max(2, int(traj.duration_s) + 1))
+    d = plan.diagnostics
+    flight.telemetry.publish(topics.TOPIC_PLAN, topics.plan_payload(
+        time_s=flight.clock(),
+        plan_index=flight.summary.replans,
+        start_time_s=start_s,
+        duration_s=traj.duration_s,
+        viewpoints_m=plan.viewpoints,
+        path_m=traj.positions(times),
+        path_times_s=times,
+        planning_time_s=d.planning_time_s,
+        evaluations=d.evaluations,
+        measurement_times_s=plan.measurement_times_s,
+        objective_before=d.objective_before,
+        objective_after=d.objective_after,
+        frame=flight.frame,
+    ))
 
 
 async def telemetry_task(flight: Flight) -> None:

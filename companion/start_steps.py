@@ -80,10 +80,12 @@ class StartSteps:
         self.phase = "starting"
 
     async def launch(self, vehicle: VehicleLinkConfig,
-                     start_planner: Callable[[], Coroutine[Any, Any, None]]) -> None:
+                     start_planner: Callable[[], Coroutine[Any, Any, None]],
+                     climbing: Callable[[], None] | None = None) -> None:
         """From the flight's start to a vehicle in the air: pre-arm, planner start, then (on the
-        ground) arm and take off. A vehicle already flying (the pilot took off, or a survey
-        continued after a restart) is not armed or taken off again."""
+        ground) arm and take off; ``climbing()`` as the take-off begins. A vehicle already
+        flying (the pilot took off, or a survey continued after a restart) is not armed or taken
+        off again."""
         ap, mission = self.autopilot, self.mission
         await self.run(lambda: ap.wait_ready(vehicle.ready_timeout_s), "pre-arm")
         await self.run(start_planner, "planner start")
@@ -104,6 +106,8 @@ class StartSteps:
             await arm()
             await ap.takeoff(mission.takeoff_altitude_m, vehicle.takeoff_timeout_s)
 
+        if climbing is not None:
+            climbing()
         await self.run(take_off, "take-off", frozenset({"TAKEOFF", "HOLD"}))
         self.event("took_off", altitude_m=mission.takeoff_altitude_m)
 

@@ -503,6 +503,7 @@ class InlinePlanner:
         self.overrun_on = overrun_on
         self.late_on = dict(late_on or {})
         self.calls = 0
+        self.requests: list[PlanRequest] = []
         self.started = False
         self.closed = False
         self._planner: Any = None
@@ -515,6 +516,7 @@ class InlinePlanner:
     async def plan(self, request: PlanRequest, timeout_s: float) -> tuple[Plan | None, float]:
         assert self._planner is not None, "start() first"
         self.calls += 1
+        self.requests.append(request)
         n = self.calls
         if n in self.fail_on:
             raise PlannerError("planner raised ValueError: injected")

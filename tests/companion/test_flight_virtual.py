@@ -711,6 +711,20 @@ def test_the_pilots_mode_change_before_the_survey_hands_control_back(
     assert any(e["type"] == "taken_over_before_survey" for e in rig.events)
 
 
+def test_the_first_plan_is_made_during_the_climb(tmp_path: Path) -> None:
+    """A first plan that takes 2 s is asked for as the take-off (2.4 s) begins, from the top of
+    the climb: the survey starts flying as soon as the climb ends, instead of hovering 2 s."""
+    rig = fly(tmp_path, planner={"planning_time_s": 2.0})
+    s = rig.summary
+    assert s is not None and s.outcome == "budget spent"
+    at = {kind: next(e["time_s"] for e in rig.events if e["type"] == kind)
+          for kind in ("armed", "planned", "took_off", "survey_started", "offboard_started")}
+    assert at["armed"] < at["planned"] <= at["took_off"]
+    assert at["offboard_started"] - at["survey_started"] < 1.0  # the offboard start alone
+    first = rig.planner.requests[0]
+    assert first.state.position[2] == pytest.approx(6.0)  # the top of the climb, at rest
+
+
 def test_a_failing_first_plan_hovers_and_is_tried_again(tmp_path: Path) -> None:
     rig = fly(tmp_path, planner={"fail_on": frozenset({1, 2})})
     s = rig.summary

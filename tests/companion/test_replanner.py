@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+from typing import Any
 
 import numpy as np
 import pytest
@@ -128,3 +129,21 @@ def test_planner_time_limit_stays_inside_the_worker_deadline() -> None:
     limited = CONFIG.replace(planner=PlannerConfig(time_limit_s=2.0))
     assert _within_deadline(request(), limited, 10.0).time_limit_s == 2.0
     assert _within_deadline(request(), limited, 1.0).time_limit_s == DEADLINE_SHARE * 1.0
+
+
+async def test_a_plan_asked_ahead_is_flown_only_from_where_it_starts() -> None:
+    from companion.replanner import PlanAhead
+
+    async def plan_later(value: str) -> Any:
+        await asyncio.sleep(0.01)
+        return value
+
+    ahead = PlanAhead(tolerance_m=1.0)
+    assert await ahead.take(np.zeros(3)) is None  # nothing asked
+    ahead.ask(np.array([0.0, 0.0, 6.0]), plan_later("plan"))
+    assert await ahead.take(np.array([0.3, 0.0, 5.6])) == "plan"
+    ahead.ask(np.array([0.0, 0.0, 6.0]), plan_later("plan"))
+    assert await ahead.take(np.array([3.0, 0.0, 6.0])) is None  # the climb ended elsewhere
+    ahead.ask(np.array([0.0, 0.0, 6.0]), plan_later("plan"))
+    ahead.drop()
+    assert await ahead.take(np.array([0.0, 0.0, 6.0])) is None
