@@ -11,12 +11,15 @@ allows) and :class:`companion.streamer.SetpointStreamer` streams a hover setpoin
 - ``thread``: the same planner in a thread of the companion's process (sharing its GIL);
 - ``none``: no load.
 
+``--loop-work-ms`` adds other work on the event loop, as a flight has (telemetry, MAVSDK's
+callbacks, publishing a measurement).
+
 Prints, per rate, the setpoints sent, the achieved rate, the missed ticks and the jitter (send
 time minus scheduled time) median, 99th percentile and maximum, and how many replans the load
 made meanwhile.
 
     python3 bench/setpoint_jitter.py [--rates 20 50] [--duration-s 20] [--load process]
-        [--spin-ms 0 1.5]
+        [--spin-ms 0 1.5] [--loop-work-ms 1]
 """
 
 from __future__ import annotations
@@ -119,8 +122,18 @@ def planner_load(kind: str) -> Iterator[object]:
             future.result(60.0)
 
 
+async def loop_work(chunk_ms: float) -> None:
+    """Other work on the event loop, as a flight has (telemetry, MAVSDK's callbacks, publishing
+    a measurement): ``chunk_ms`` of Python between two awaits, every 10 ms."""
+    while True:
+        end = time.perf_counter() + chunk_ms / 1e3
+        while time.perf_counter() < end:
+            pass
+        await asyncio.sleep(0.01)
+
+
 async def stream_once(port: int, rate_hz: float, duration_s: float,
-                      spin_s: float | None = None) -> StreamerStats:
+                      spin_s: float | None = None, loop_work_ms: float = 0.0) -> StreamerStats:
     frame = FieldFrame(DEFAULT_HOME)
     autopilot = MavsdkAutopilot(f"udpin://127.0.0.1:{port}", frame)
     try:
@@ -135,9 +148,12 @@ async def stream_once(port: int, rate_hz: float, duration_s: float,
                                     spin_s=spin_s)
         streamer.hold_at(hover.position_m)
         task = asyncio.create_task(streamer.run(), name="setpoint-streamer")
+        work = asyncio.create_task(loop_work(loop_work_ms)) if loop_work_ms > 0 else None
         await asyncio.sleep(duration_s)  # the measurement window
         streamer.stop()
         await task
+        if work is not None:
+            work.cancel()
         mode = autopilot.status().flight_mode
         await autopilot.stop_offboard()
         if mode != "OFFBOARD":
@@ -155,6 +171,8 @@ def main() -> int:
     parser.add_argument("--spin-ms", type=float, nargs="+", default=[None],
                         help="the streamer's precise final wait, ms (default: its own, 1.5; "
                              "0 is a plain timer, as before it had one); several: each in turn")
+    parser.add_argument("--loop-work-ms", type=float, default=0.0,
+                        help="other work on the event loop: this many ms of Python every 10 ms")
     args = parser.parse_args()
     # MAVSDK's own debug and info lines would drown the figures; warnings still print.
     log_subscribe(lambda level, _message, _file, _line: level < LogLevel.WARN)
@@ -178,7 +196,8 @@ def main() -> int:
         spin_s = None if spin_ms is None else spin_ms / 1e3
         try:
             with planner_load(args.load) as replans:
-                stats = asyncio.run(stream_once(port, rate_hz, args.duration_s, spin_s))
+                stats = asyncio.run(stream_once(port, rate_hz, args.duration_s, spin_s,
+                                                args.loop_work_ms))
         finally:
             stop.set()
             mock.join(10.0)
