@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import signal
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from cli.options import TAG_WEEDS, parse_field, positive, seed
 from companion.config import FlightConfig, flight_config_from_dict, merge_tables, read_toml
@@ -21,11 +22,14 @@ from sitl.field import SimField, seeded_field
 
 if TYPE_CHECKING:
     import argparse
+    from collections.abc import Coroutine
 
     from companion.summary import FlightSummary
     from sitl.sim_camera import SimRenderer
 
 __all__ = ["SITL_DEFAULTS", "add_parser", "sim_renderer", "sitl_config"]
+
+T = TypeVar("T")
 
 #: The embedded mission of ``weedscout sitl``: a 30 x 30 m field around the mock's home, a
 #: 120 s survey, and a sensor model that matches what the simulated camera and the AprilTag
@@ -171,8 +175,14 @@ def _fly_and_report(command: str, config: FlightConfig, url: str, sim_field: Sim
     from companion.preflight import PreflightRefusedError
 
     try:
-        summary, path = asyncio.run(fly(config, url, renderer=renderer, truth=truth,
-                                        progress=progress, telemetry_on=telemetry_on))
+        summary, path = asyncio.run(_stopped_by_sigterm(fly(
+            config, url, renderer=renderer, truth=truth, progress=progress,
+            telemetry_on=telemetry_on)))
+    except asyncio.CancelledError:
+        progress.done()
+        print(f"weedscout {command}: terminated (SIGTERM); how the flight ended is in its "
+              "records", file=sys.stderr)
+        return TERMINATED_EXIT
     except PreflightRefusedError as exc:
         progress.done()
         print(f"weedscout {command}: {exc}", file=sys.stderr)
@@ -188,6 +198,24 @@ def _fly_and_report(command: str, config: FlightConfig, url: str, sim_field: Sim
         print(f"weedscout {command}: the survey did not run to its end: {summary.outcome} "
               f"(exit {int(code)})", file=sys.stderr)
     return code
+
+
+#: The exit status of a run ended by SIGTERM (128 + the signal's number, as shells report it).
+TERMINATED_EXIT = 128 + int(signal.SIGTERM)
+
+
+async def _stopped_by_sigterm(flying: Coroutine[Any, Any, T]) -> T:
+    """``flying``, cancelled by SIGTERM as Ctrl-C cancels it (``timeout``, a container or a
+    process manager stopping the run): the flight then tells the vehicle its next state (return
+    or land) before the process ends, instead of dying with the vehicle in offboard."""
+    loop = asyncio.get_running_loop()
+    task = asyncio.current_task()
+    assert task is not None
+    loop.add_signal_handler(signal.SIGTERM, task.cancel)
+    try:
+        return await flying
+    finally:
+        loop.remove_signal_handler(signal.SIGTERM)
 
 
 def _run_check(config: FlightConfig, url: str) -> int:
