@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import os
 import tomllib
 from dataclasses import dataclass
 from enum import StrEnum
@@ -298,6 +299,10 @@ class RestartAction(StrEnum):
     RETURN = "return"
 
 
+#: The longest path a local (AF_UNIX) socket can be bound to on Linux, in bytes.
+UNIX_SOCKET_PATH_MAX = 107
+
+
 @dataclass(frozen=True, slots=True)
 class ServiceConfig:
     """How ``weedscout serve`` waits for its start (``[service]``).
@@ -328,6 +333,11 @@ class ServiceConfig:
             object.__setattr__(self, "trigger_mode", self.trigger_mode.upper())
         if not self.control_socket:
             raise ConfigError("service.control_socket must be a path")
+        size = len(os.fsencode(self.control_socket))
+        if size > UNIX_SOCKET_PATH_MAX:
+            raise ConfigError(f"service.control_socket is {size} bytes long; a local socket's "
+                              f"path may have at most {UNIX_SOCKET_PATH_MAX}: "
+                              f"{self.control_socket!r}")
         _positive("service", self, "reconnect_interval_s")
 
 

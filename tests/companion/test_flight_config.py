@@ -68,6 +68,8 @@ def test_polygon_field_gives_bounding_rectangle_and_fence() -> None:
         ({"field": FIELD, "planner": {"horizon": 0}}, r"planner\.horizon"),
         ({"field": FIELD, "radio": {}}, r"unknown configuration table.*radio"),
         ({"field": FIELD, "vehicle": {"baud": 57600}}, r"vehicle\.baud"),
+        ({"field": FIELD, "service": {"control_socket": "/run/" + "x" * 120 + ".sock"}},
+         r"service\.control_socket is 130 bytes long.*at most 107"),
     ],
 )
 def test_bad_flight_configs_name_the_key(data: dict[str, Any], message: str) -> None:
