@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -108,3 +109,41 @@ def test_sigterm_mid_survey_brings_the_vehicle_home_before_the_run_ends(tmp_path
     assert "landed" in kinds and kinds[-1] == "flight_finished"
     summary = json.loads((events_file.parent / "summary.json").read_text())
     assert summary["status"] == "ended_early" and summary["reason"].startswith("stopped")
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_stop_while_connecting_ends_the_run_at_once(tmp_path: Path, sig: int,
+                                                      code: int) -> None:
+    """No vehicle answers yet: Ctrl-C or SIGTERM ends ``weedscout fly`` at once (0.3-0.4 s on
+    the development machine), not at the end of its 30 s connection timeout."""
+    config = flight_config(tmp_path)
+    log, port = tmp_path / "fly.log", free_udp_port()
+    with log.open("w") as out:
+        flying = subprocess.Popen(
+            [sys.executable, "-m", "cli", "fly", "--connect", f"udpin://127.0.0.1:{port}",
+             "--config", str(config), "--camera", "sim", "--quiet"],
+            stdout=subprocess.DEVNULL, stderr=out, text=True,
+            # a child of a shell's background job starts with SIGINT ignored: give Ctrl-C back
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # noqa: PLW1509
+    try:
+        wait_until(lambda: listening(port), 30, "listening for the vehicle", period_s=0.1)
+        asked = time.monotonic()
+        flying.send_signal(sig)
+        flying.wait(timeout=60)
+    finally:
+        if flying.poll() is None:
+            flying.kill()
+    assert flying.returncode == code, log.read_text()[-2000:]
+    assert time.monotonic() - asked < 5.0  # not the connection timeout's 30 s
+
+
+def listening(port: int) -> bool:
+    """Whether something has bound the UDP ``port`` (the companion, waiting for its vehicle)."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind(("127.0.0.1", port))
+    except OSError:
+        return True
+    finally:
+        probe.close()
+    return False
