@@ -44,7 +44,6 @@ from companion.mqtt import (
     command_link_problem,
 )
 from companion.preflight import PreflightRefusedError, raise_on_refusals
-from companion.reactions import WORKER_CLOSE_S
 from companion.records import MissionRecords, atomic_write, load_checkpoint
 from companion.replanner import PlannerError, PlannerWorker
 
@@ -463,9 +462,7 @@ class Service:
             self.flight = None
             self.flights += 1
             if worker is not None:  # the flight ends it; a flight that never began may not
-                with contextlib.suppress(Exception):
-                    async with asyncio.timeout(WORKER_CLOSE_S):
-                        await worker.close()
+                await worker.close()
             self._prepare_worker()
 
     def _prepare_worker(self) -> None:
@@ -489,9 +486,7 @@ class Service:
             self._warming.cancel()
         worker, self._worker = self._worker, None
         if worker is not None:
-            with contextlib.suppress(Exception):
-                async with asyncio.timeout(WORKER_CLOSE_S):
-                    await worker.close()
+            await worker.close()
 
     async def _trigger(self, autopilot: Autopilot) -> None:
         """Start when the pilot switches the flying vehicle into the trigger mode."""
