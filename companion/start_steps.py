@@ -139,9 +139,8 @@ class StartSteps:
                         raise _Paused
                 else:
                     getter.cancel()
-                ended = None if watch is None or task in done else watch()
+                ended = None if task in done else self._taken_over(watch, phase)
                 if ended is not None:
-                    self.event("taken_over_before_survey", phase=phase, reason=ended.reason)
                     raise ended
                 if task in done:
                     return task.result()
@@ -173,9 +172,8 @@ class StartSteps:
                     kind, reason = await asyncio.wait_for(self.controls.get(),
                                                           min(remaining, WATCH_S))
                 except TimeoutError:
-                    ended = None if watch is None else watch()
+                    ended = self._taken_over(watch, phase)
                     if ended is not None:
-                        self.event("taken_over_before_survey", phase=phase, reason=ended.reason)
                         raise ended from None
                     continue
                 if kind == "abort":
@@ -185,6 +183,14 @@ class StartSteps:
                     return
         finally:
             self.pauses.end(self.clock())
+
+    def _taken_over(self, watch: Callable[[], SurveyEnded | None] | None,
+                    phase: str) -> SurveyEnded | None:
+        """What ``watch`` says of the pilot now (recorded when someone else has the vehicle)."""
+        ended = None if watch is None else watch()
+        if ended is not None:
+            self.event("taken_over_before_survey", phase=phase, reason=ended.reason)
+        return ended
 
     def _reaction(self) -> Reaction:
         """Ending before the survey: the end action in the air, a landing (which disarms) for a
