@@ -239,7 +239,6 @@ class Flight:
         return self.summary
 
     async def _ended_before_survey(self, ended: SurveyEnded) -> FlightSummary:
-        self._ahead.drop()
         self.summary.outcome = ended.reason
         try:
             await self._make_safe(ended.reaction, ended.reason)
@@ -507,6 +506,7 @@ class Flight:
         """Tell the vehicle what to do next first; only then stop the planner (with a deadline)
         and wait for the landing (``companion.reactions``)."""
         self._phase = "ending"
+        self._ahead.drop()  # a first plan still coming from the climb is not needed now
         self._event("survey_ended", reason=reason, reaction=reaction.value)
         self.summary.reaction = reaction.value
         self.streamer.stop()
