@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from companion.summary import FlightSummary
     from sitl.sim_camera import SimRenderer
 
-__all__ = ["SITL_DEFAULTS", "add_parser", "sim_renderer", "sitl_config"]
+__all__ = ["SITL_DEFAULTS", "add_parser", "cancelled_by", "sim_renderer", "sitl_config"]
 
 T = TypeVar("T")
 
@@ -175,7 +175,9 @@ def _fly_and_report(command: str, config: FlightConfig, url: str, sim_field: Sim
     from companion.preflight import PreflightRefusedError
 
     try:
-        summary, path = asyncio.run(_stopped_by_sigterm(fly(
+        # SIGTERM (timeout, a container, a process manager) stops the run as Ctrl-C does: the
+        # flight tells the vehicle its next state before the process ends
+        summary, path = asyncio.run(cancelled_by((signal.SIGTERM,), fly(
             config, url, renderer=renderer, truth=truth, progress=progress,
             telemetry_on=telemetry_on)))
     except asyncio.CancelledError:
@@ -204,18 +206,20 @@ def _fly_and_report(command: str, config: FlightConfig, url: str, sim_field: Sim
 TERMINATED_EXIT = 128 + int(signal.SIGTERM)
 
 
-async def _stopped_by_sigterm(flying: Coroutine[Any, Any, T]) -> T:
-    """``flying``, cancelled by SIGTERM as Ctrl-C cancels it (``timeout``, a container or a
-    process manager stopping the run): the flight then tells the vehicle its next state (return
-    or land) before the process ends, instead of dying with the vehicle in offboard."""
+async def cancelled_by(signals: tuple[signal.Signals, ...],
+                       work: Coroutine[Any, Any, T]) -> T:
+    """``work``, cancelled when the process gets one of ``signals``, so that it ends through its
+    own clean-up (a flight makes the vehicle safe first) instead of the process dying."""
     loop = asyncio.get_running_loop()
     task = asyncio.current_task()
     assert task is not None
-    loop.add_signal_handler(signal.SIGTERM, task.cancel)
+    for sig in signals:
+        loop.add_signal_handler(sig, task.cancel)
     try:
-        return await flying
+        return await work
     finally:
-        loop.remove_signal_handler(signal.SIGTERM)
+        for sig in signals:
+            loop.remove_signal_handler(sig)
 
 
 def _run_check(config: FlightConfig, url: str) -> int:

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from cli.fly import sim_renderer
+from cli.fly import cancelled_by, sim_renderer
 from cli.options import TAG_WEEDS, seed
 from companion.config import flight_config_from_dict, load_flight_config, merge_tables
 from companion.errors import CompanionError
@@ -81,11 +81,6 @@ def _run_serve(args: argparse.Namespace) -> int:
         return 2
 
     async def main() -> None:
-        task = asyncio.current_task()
-        assert task is not None
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            loop.add_signal_handler(sig, task.cancel)
         if sim_field is None:
             service = Service(config, args.connect)
         else:
@@ -95,7 +90,7 @@ def _run_serve(args: argparse.Namespace) -> int:
 
     try:
         with contextlib.suppress(asyncio.CancelledError):
-            asyncio.run(main())
+            asyncio.run(cancelled_by((signal.SIGTERM, signal.SIGINT), main()))
     except CompanionError as exc:
         print(f"weedscout serve: error: {exc}", file=sys.stderr)
         return 1
