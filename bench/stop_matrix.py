@@ -114,10 +114,6 @@ class Gcs:
     def set_mode(self, mode: str) -> None:
         self.conn.set_mode(mode)  # DO_SET_MODE with PX4's numbers, as a ground station sends it
 
-    def drain(self) -> None:
-        while self.conn.recv_match(blocking=False) is not None:
-            pass
-
     def close(self) -> None:
         self.conn.close()
 
@@ -205,8 +201,6 @@ async def _act(case: Case, service: Service, ap: MockAutopilot, gcs: Gcs) -> Non
         case.landed_in = phase()
         armed_before, in_air_before = True, ap.state().in_air
     asked = time.monotonic()
-    if os.environ.get("STOP_MATRIX_DEBUG"):
-        print("asked", case, ap.state().mode, in_air_before, flush=True)
     if case.request == "pilot":
         gcs.set_mode("LOITER" if case.phase in ("survey", "ending") else "LAND")
     else:
