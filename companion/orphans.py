@@ -24,6 +24,10 @@ EXIT_WITH_PARENT_ENV = "WEEDSCOUT_EXIT_WITH_PARENT"
 
 _PR_SET_PDEATHSIG = 1
 _POLL_S = 0.5
+#: (this pid, parent pid) already watched: one watcher each, however often asked (the test suite
+#: runs ``weedscout`` in-process hundreds of times); the pid keeps a forked child's own.
+_watched: set[tuple[int, int]] = set()
+_watched_lock = threading.Lock()
 
 
 def _watch(parent: int) -> None:
@@ -66,4 +70,9 @@ def die_with_parent(parent_pid: int | None = None) -> None:
     signal_on_parent_death()
     if os.getppid() != parent:  # the parent died before the request took effect
         os._exit(1)
+    with _watched_lock:
+        key = (os.getpid(), parent)
+        if key in _watched:
+            return
+        _watched.add(key)
     threading.Thread(target=_watch, args=(parent,), name="parent-watch", daemon=True).start()

@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -122,3 +123,20 @@ def test_a_killed_test_run_leaves_no_command_running(tmp_path: Path) -> None:
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+@pytest.mark.timeout(10)
+def test_one_watcher_per_parent_however_often_asked() -> None:
+    """``weedscout`` run in-process again and again (as here) starts one parent watcher, not one
+    per run: hundreds of them, each waking twice a second, slowed every later test."""
+    from companion.orphans import die_with_parent
+
+    def watchers() -> int:
+        return sum(t.name == "parent-watch" for t in threading.enumerate())
+
+    die_with_parent()
+    before = watchers()
+    for _ in range(20):
+        die_with_parent()
+    assert before >= 1
+    assert watchers() == before
