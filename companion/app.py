@@ -65,12 +65,13 @@ async def fly(
                                  config=config.raw, frame=frame,
                                  save_frames=config.records.save_frames)
         sink = MqttTelemetry(config.telemetry) if telemetry_on else NullTelemetry()
-        async with sink as telemetry:
-            flight = Flight(
-                config, autopilot, camera, classifier, telemetry, records, frame, polygon,
-                on_progress=progress, truth=truth,
-            )
-            summary = await flight.run()
+        with records:  # its event log's last fsync, and its thread and file closed
+            async with sink as telemetry:
+                flight = Flight(
+                    config, autopilot, camera, classifier, telemetry, records, frame, polygon,
+                    on_progress=progress, truth=truth,
+                )
+                summary = await flight.run()
     finally:
         await camera.close()
         await autopilot.close()

@@ -454,7 +454,8 @@ class Service:
         )
         self._status("flying")
         try:
-            summary = await self.flight.run()
+            with records:  # each survey's log closed (its thread and file), or a service leaks
+                summary = await self.flight.run()
             log.info("survey ended: %s", summary.outcome)
         except CompanionError as exc:
             log.error("survey did not start: %s", exc)

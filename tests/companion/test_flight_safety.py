@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import threading
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
@@ -95,6 +96,7 @@ async def run_flight(
             "mission": {"takeoff_altitude_m": 6.0}, **(user or {})}
     config = sitl_config(DEFAULT_HOME, data, budget_s=budget_s,
                          records=str(tmp_path / "records"))
+    logs_open = _event_log_threads()
     with mock:
         OUTCOME_PORTS.append(port)
         world = seeded_field(config.planning.field, 0, 30)
@@ -105,6 +107,7 @@ async def run_flight(
         async with asyncio.timeout(240):
             summary, records = await flight
         injector.cancel()
+        assert _event_log_threads() == logs_open, "fly() left its event log open"
         final = mock.state()
         if settle is not None:
             final = await wait_for(mock, settle, 90.0, "the vehicle's final state")
@@ -114,6 +117,10 @@ async def run_flight(
     events = read_events(records / "events.jsonl")
     assert events[-1]["type"] == "flight_finished"
     return Outcome(summary, records, final, events)
+
+
+def _event_log_threads() -> int:
+    return sum(t.name == "events-fsync" for t in threading.enumerate())
 
 
 def landed(state: AutopilotState) -> bool:

@@ -133,6 +133,7 @@ def fly(tmp_path: Path, inject: Inject = nothing, *, settle: bool = True,
             raise error
         if settle:
             await await_until(lambda: not rig.autopilot.in_air, 300.0, "the vehicle landed")
+        rig.records.close()  # as the service and ``weedscout fly`` close it
         return rig
 
     rig = run_virtual(main())

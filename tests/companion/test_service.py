@@ -4,6 +4,7 @@ flight without an explicit start, local controls, and a restart after SIGKILL mi
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import signal
@@ -119,6 +120,16 @@ def speed_m_s(mock: MockAutopilot) -> float:
     return float((north * north + east * east + down * down) ** 0.5)
 
 
+def open_files(pid: int, name: str) -> list[str]:
+    """The files called ``name`` that process ``pid`` holds open (from /proc)."""
+    found = []
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        with contextlib.suppress(OSError):
+            if (target := os.readlink(fd)).endswith(name):
+                found.append(target)
+    return found
+
+
 def missions(tmp_path: Path) -> list[Path]:
     root = tmp_path / "records"
     return sorted(p for p in root.iterdir() if p.is_dir()) if root.exists() else []
@@ -153,6 +164,8 @@ def test_waits_for_start_then_flies_and_aborts_on_command(
         wait(lambda: not mock.state().in_air, 90, "landed after the abort")
         wait(lambda: send_control(sock, "status")["state"] == "ready", 30, "ready again")
         assert any(m.startswith("STATUS=flying") for m in notify.poll())
+        # the ended survey's event log is closed: a service that flies for months leaks nothing
+        assert not open_files(proc.pid, "events.jsonl")
     finally:
         stop(proc)
         notify.close()
