@@ -59,6 +59,10 @@ log = logging.getLogger(LOGGER_NAME)
 #: Rheinbach, south-west of Bonn (ground about 180 m above sea level).
 DEFAULT_HOME = Geodetic(lat_deg=50.6213, lon_deg=6.9898, alt_amsl_m=180.0)
 
+#: The most simulated time one turn of the loop catches up between two reads of the links;
+#: a loop further behind drops the rest (the simulated world stands still while it stalls).
+CATCH_UP_S = 0.1
+
 #: Home altitudes a multirotor can take off from (the Dead Sea shore to above the highest
 #: airfields); outside them GPS_RAW_INT and GLOBAL_POSITION_INT could not even carry the value.
 MIN_HOME_ALT_M = -500.0
@@ -172,6 +176,7 @@ class MockAutopilot:
         self._state_lock = threading.Condition()
         self._state: AutopilotState | None = None
         self._dt = 1.0 / self.config.physics_rate_hz
+        self._catch_up_steps = max(1, round(CATCH_UP_S / self._dt))
         self._gust = np.zeros(3)
         self._fatal: BaseException | None = None
 
@@ -305,11 +310,15 @@ class MockAutopilot:
             self._receive_all(readable)
             now = core.now()
             steps = 0
-            while next_physics <= now and steps < 50:
+            while next_physics <= now and steps < self._catch_up_steps:
                 self._physics_step()
                 next_physics += self._dt
                 steps += 1
-            if now - next_physics > 0.25:  # fell behind (debugger, overloaded machine): resync
+            # Fell behind (a stalled process: a debugger, a collector, a busy machine): the
+            # simulated world stands still for the rest rather than jump ahead, so a stall of
+            # the mock's own never looks like a stream that stopped (COM_OF_LOSS_T counts
+            # simulated time, and the setpoints that queued up meanwhile were just read).
+            if now - next_physics > CATCH_UP_S:
                 next_physics = now
             telemetry.send_due(core.now())
             telemetry.flush_statustext()

@@ -8,6 +8,7 @@ exchange got.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -77,6 +78,33 @@ def command(conn: Any, cmd: int, *params: float, timeout_s: float = 3.0) -> Any:
     return recv(conn, "COMMAND_ACK", timeout_s, lambda m: m.command == cmd)
 
 
+class StallWatch:
+    """The longest this process stood still while watched: a thread that wakes every 10 ms
+    records its longest gap. The mock autopilot runs in the test's process, so a stall of it
+    (its collector, a busy machine) makes the mock late by as much; timing bounds allow for it.
+    """
+
+    def __init__(self) -> None:
+        self.longest_s = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="stall-watch", daemon=True)
+
+    def _run(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(0.01):
+            now = time.monotonic()
+            self.longest_s = max(self.longest_s, now - last - 0.01)
+            last = now
+
+    def __enter__(self) -> StallWatch:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
 @dataclass
 class Gcs:
     """A mock autopilot and a pymavlink ground station on its GCS link."""
@@ -86,7 +114,9 @@ class Gcs:
     port: int
 
 
-def gcs_session(params: Mapping[str, float] | None = None) -> Iterator[Gcs]:
+def gcs_session(
+    params: Mapping[str, float] | None = None, clock: Callable[[], float] = time.monotonic
+) -> Iterator[Gcs]:
     port = free_udp_port()
     merged = dict(TEST_PARAMS)
     merged.update(params or {})
@@ -98,7 +128,7 @@ def gcs_session(params: Mapping[str, float] | None = None) -> Iterator[Gcs]:
         f"udpin:127.0.0.1:{port}", source_system=GCS_SYSID, source_component=GCS_COMPID
     )
     conn.target_system, conn.target_component = 1, 1
-    autopilot = MockAutopilot(config)
+    autopilot = MockAutopilot(config, clock=clock)
     autopilot.start()
     try:
         recv(conn, "HEARTBEAT", 5.0)
