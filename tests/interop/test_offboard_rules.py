@@ -8,14 +8,13 @@
 - SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED and
   SET_POSITION_TARGET_GLOBAL_INT in the global frames are taken; other frames are not.
 
-Setpoints are streamed at 20 Hz by a thread on a connection of their own, as an offboard computer
-would, while the test watches the GCS link.
+Setpoints are streamed at 20 Hz by a process of their own (``offboard_stream``), as an offboard
+computer would, while the test watches the GCS link.
 """
 
 from __future__ import annotations
 
 import struct
-import threading
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -23,7 +22,15 @@ import pytest
 from pymavlink import mavutil
 
 from sitl.autopilot import DEFAULT_HOME
-from tests.interop.conftest import Gcs, command, gcs_session, recv, recv_mode
+from tests.interop.conftest import (
+    Gcs,
+    StallWatch,
+    command,
+    gcs_session,
+    recv,
+    recv_mode,
+)
+from tests.interop.offboard_stream import POSITION_ONLY, SetpointStream
 
 if TYPE_CHECKING:
     from collections.abc import Iterator
@@ -31,68 +38,21 @@ if TYPE_CHECKING:
 pytestmark = pytest.mark.timeout(30)
 
 M = mavutil.mavlink
-POSITION_ONLY = 4088  # x, y, z used; velocity, acceleration, force bit, yaw, yaw rate ignored
 OFFBOARD = 6  # PX4's main mode
 LOSS_T_S = 0.5  # COM_OF_LOSS_T in these tests
 FAIL_ACT_T_S = 1.0  # COM_FAIL_ACT_T (TEST_PARAMS)
 
 
-class SetpointStream:
-    """SET_POSITION_TARGET_* at 20 Hz from a thread, on its own connection to the mock."""
-
-    def __init__(self, gcs: Gcs) -> None:
-        address = gcs.autopilot.link_address("gcs")
-        assert address is not None
-        self._conn = mavutil.mavlink_connection(
-            f"udpout:127.0.0.1:{address[1]}", source_system=255, source_component=191
-        )
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.fields: dict[str, Any] = {}
-
-    def start(self, kind: str = "local", **fields: Any) -> None:
-        self.fields = {"kind": kind, **fields}
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            f = self.fields
-            if f["kind"] == "local":
-                self._conn.mav.set_position_target_local_ned_send(
-                    0, 1, 1, f.get("frame", M.MAV_FRAME_LOCAL_NED), f.get("mask", POSITION_ONLY),
-                    *f.get("xyz", (0.0, 0.0, -3.0)), 0, 0, 0, *f.get("acc", (0, 0, 0)), 0, 0,
-                )
-            else:
-                lat, lon, alt = f.get("lla", (DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg, 3.0))
-                self._conn.mav.set_position_target_global_int_send(
-                    0, 1, 1, f.get("frame", M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT),
-                    f.get("mask", POSITION_ONLY), round(lat * 1e7), round(lon * 1e7), alt,
-                    0, 0, 0, 0, 0, 0, 0, 0,
-                )
-            self._stop.wait(0.05)
-
-    def stop(self) -> float:
-        """Stop streaming; the time of the last setpoint (monotonic)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2)
-        return time.monotonic()
-
-    def close(self) -> None:
-        self.stop()
-        self._conn.close()
-
-
 @pytest.fixture
 def offboard() -> Iterator[tuple[Gcs, SetpointStream]]:
     for gcs in gcs_session({"COM_OF_LOSS_T": LOSS_T_S}):
-        stream = SetpointStream(gcs)
+        address = gcs.autopilot.link_address("gcs")
+        assert address is not None
+        stream = SetpointStream(address[1])
         try:
             yield gcs, stream
         finally:
-            stream.close()
+            stream.stop()
 
 
 def _switch_to_offboard(conn: Any) -> int:
@@ -134,15 +94,21 @@ def test_a_4088_stream_flies_offboard_and_its_loss_ends_it_after_com_of_loss_t(
     )
 
     texts: list[str] = []
-    last = stream.stop()
-    recv_mode(conn, "LOITER", 3.0, texts)
-    left_s = time.monotonic() - last
-    print(f"\nOffboard left {left_s:.2f} s after the last setpoint (COM_OF_LOSS_T {LOSS_T_S} s)")
-    # out of Offboard after COM_OF_LOSS_T (plus the 10 Hz heartbeat's and the loop's delay)
-    assert LOSS_T_S - 0.05 <= left_s <= LOSS_T_S + 0.5, left_s
-    # COM_OBL_RC_ACT 4 (the mock's default): Land after COM_FAIL_ACT_T in Hold
-    recv_mode(conn, "LAND", FAIL_ACT_T_S + 2.0, texts)
-    assert FAIL_ACT_T_S - 0.1 <= time.monotonic() - last - left_s <= FAIL_ACT_T_S + 0.6
+    with StallWatch() as stalls:
+        last = stream.stop()
+        recv_mode(conn, "LOITER", 3.0 + LOSS_T_S, texts)
+        left_s = time.monotonic() - last
+        print(f"\nOffboard left {left_s:.2f} s after the last setpoint (COM_OF_LOSS_T "
+              f"{LOSS_T_S} s; this process stood still for {stalls.longest_s:.2f} s at most)")
+        # out of Offboard after COM_OF_LOSS_T, never before; late by the 10 Hz heartbeat's and
+        # the loop's delay, and by however long the process holding the mock stood still
+        assert LOSS_T_S - 0.05 <= left_s <= LOSS_T_S + 0.5 + stalls.longest_s, left_s
+        # COM_OBL_RC_ACT 4 (the mock's default): Land after COM_FAIL_ACT_T in Hold
+        # (timed from the last setpoint too: a Hold seen late would shorten a Hold-to-Land time)
+        recv_mode(conn, "LAND", FAIL_ACT_T_S + 3.0, texts)
+        land_s = time.monotonic() - last
+        due_s = LOSS_T_S + FAIL_ACT_T_S
+        assert due_s - 0.1 <= land_s <= due_s + 0.6 + stalls.longest_s, land_s
     assert "Failsafe activated: no offboard signal" in texts
     # the STATUSTEXT that names the action may trail the LAND heartbeat on a busy machine
     deadline = time.monotonic() + 2.0
@@ -152,6 +118,33 @@ def test_a_4088_stream_flies_offboard_and_its_loss_ends_it_after_com_of_loss_t(
             texts.append(msg.text)
     assert "Failsafe: Land" in texts
     gcs.autopilot.wait_until(lambda s: not s.armed, timeout_s=10.0, what="landed, disarmed")
+
+
+def test_a_stall_of_the_autopilot_itself_is_not_a_lost_stream() -> None:
+    """The mock's process stands still for a second (its clock jumps; the setpoints sent
+    meanwhile queue up): it stays in Offboard, as PX4 on its own processor would. Before, it
+    ran the missed half second of physics at once, aged the last setpoint past COM_OF_LOSS_T
+    and ended Offboard."""
+    jump = [0.0]
+
+    def clock() -> float:
+        return time.monotonic() + jump[0]
+
+    for gcs in gcs_session({"COM_OF_LOSS_T": LOSS_T_S}, clock=clock):
+        address = gcs.autopilot.link_address("gcs")
+        assert address is not None
+        stream = SetpointStream(address[1])
+        try:
+            stream.start()
+            time.sleep(0.3)
+            assert _switch_to_offboard(gcs.conn) == M.MAV_RESULT_ACCEPTED
+            jump[0] += 1.0
+            deadline = time.monotonic() + 1.0
+            while time.monotonic() < deadline:
+                assert gcs.autopilot.state().mode.value == "Offboard"
+                time.sleep(0.02)
+        finally:
+            stream.stop()
 
 
 def test_com_obl_rc_act_hold_stays_in_hold(offboard: tuple[Gcs, SetpointStream]) -> None:
@@ -217,11 +210,9 @@ def test_the_frames_px4_accepts(
     offboard: tuple[Gcs, SetpointStream], kind: str, frame: int, taken: bool
 ) -> None:
     gcs, stream = offboard
-    if kind == "global" and frame == M.MAV_FRAME_GLOBAL_INT:
-        stream.start(kind, frame=frame, lla=(DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg,
-                                             DEFAULT_HOME.alt_amsl_m + 3.0))
-    else:
-        stream.start(kind, frame=frame)
+    # 3 m up: above mean sea level in GLOBAL_INT, above home in the others
+    up_m = DEFAULT_HOME.alt_amsl_m + 3.0 if frame == M.MAV_FRAME_GLOBAL_INT else 3.0
+    stream.start(kind, frame=frame, lla=(DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg, up_m))
     time.sleep(0.3)
     expected = M.MAV_RESULT_ACCEPTED if taken else M.MAV_RESULT_TEMPORARILY_REJECTED
     assert _switch_to_offboard(gcs.conn) == expected
