@@ -138,6 +138,8 @@ def test_a_stall_of_the_autopilot_itself_is_not_a_lost_stream() -> None:
             stream.start()
             time.sleep(0.3)
             assert _switch_to_offboard(gcs.conn) == M.MAV_RESULT_ACCEPTED
+            gcs.autopilot.wait_until(lambda s: s.mode.value == "Offboard", timeout_s=5.0,
+                                     what="Offboard")  # the state is published per step
             jump[0] += 1.0
             deadline = time.monotonic() + 1.0
             while time.monotonic() < deadline:
