@@ -291,7 +291,8 @@ def _run_fly(args: argparse.Namespace) -> int:
 
 
 def _run_sitl(args: argparse.Namespace) -> int:
-    from sitl.autopilot import DEFAULT_HOME, AutopilotConfig, LinkConfig, MockAutopilot
+    from sitl.autopilot import DEFAULT_HOME, AutopilotConfig, AutopilotError, LinkConfig
+    from sitl.autopilot.process import AutopilotProcess
 
     setup_logging(args.quiet)
     try:
@@ -305,11 +306,17 @@ def _run_sitl(args: argparse.Namespace) -> int:
     link = LinkConfig.with_rates("api", "udpin:127.0.0.1:0", HEARTBEAT=10)
     # A lower return altitude than PX4's 60 m default keeps the demo's way home short.
     params = {"COM_OF_LOSS_T": 1.0, "RTL_RETURN_ALT": 12.0, "RTL_DESCEND_ALT": 8.0}
-    mock = MockAutopilot(AutopilotConfig(home=DEFAULT_HOME, links=(link,), params=params,
-                                         seed=args.seed))
+    # in a process of its own, as PX4 on its own processor: in the flight's process its loop
+    # would compete with the setpoint stream for the interpreter
+    mock = AutopilotProcess(AutopilotConfig(home=DEFAULT_HOME, links=(link,), params=params,
+                                            seed=args.seed))
     with contextlib.ExitStack() as stack:
         config, telemetry_on, note = _sitl_telemetry(config, user, stack)
-        stack.enter_context(mock)
+        try:
+            stack.enter_context(mock)
+        except AutopilotError as exc:
+            print(f"weedscout sitl: error: {exc}", file=sys.stderr)
+            return 1
         address = mock.link_address("api")
         assert address is not None
         url = f"udpout://127.0.0.1:{address[1]}"

@@ -125,6 +125,15 @@ class LinkConfig:
         merged.update(rates_hz)
         return cls(name, url, MappingProxyType(merged))
 
+    def __reduce__(self) -> tuple[Any, tuple[str, str, dict[str, float]]]:
+        """Pickled with its rates as a plain dict (a read-only mapping proxy does not pickle),
+        so that a config can start the mock in a process of its own."""
+        return (_link_config, (self.name, self.url, dict(self.rates_hz)))
+
+
+def _link_config(name: str, url: str, rates_hz: dict[str, float]) -> LinkConfig:
+    return LinkConfig(name, url, MappingProxyType(rates_hz))
+
 
 #: pymavlink's network forms, and whether they listen (port 0 lets the system pick one).
 _NETWORK_FORMS = {"udpin": True, "udpout": False, "udp": True, "udpbcast": False,
