@@ -132,6 +132,11 @@ async def loop_work(chunk_ms: float) -> None:
         await asyncio.sleep(0.01)
 
 
+#: The CPU of the streaming process during the last window, in cores (its event loop, the
+#: streamer, MAVSDK's Python side; the planner load and the mock run in processes of their own).
+cpu_share = [0.0]
+
+
 async def stream_once(port: int, rate_hz: float, duration_s: float,
                       spin_s: float | None = None, loop_work_ms: float = 0.0) -> StreamerStats:
     frame = FieldFrame(DEFAULT_HOME)
@@ -149,7 +154,9 @@ async def stream_once(port: int, rate_hz: float, duration_s: float,
         streamer.hold_at(hover.position_m)
         task = asyncio.create_task(streamer.run(), name="setpoint-streamer")
         work = asyncio.create_task(loop_work(loop_work_ms)) if loop_work_ms > 0 else None
+        cpu0 = time.process_time()
         await asyncio.sleep(duration_s)  # the measurement window
+        cpu_share[0] = (time.process_time() - cpu0) / duration_s
         streamer.stop()
         await task
         if work is not None:
@@ -169,8 +176,9 @@ def main() -> int:
     parser.add_argument("--duration-s", type=float, default=20.0)
     parser.add_argument("--load", choices=["process", "thread", "none"], default="process")
     parser.add_argument("--spin-ms", type=float, nargs="+", default=[None],
-                        help="the streamer's precise final wait, ms (default: its own, 1.5; "
-                             "0 is a plain timer, as before it had one); several: each in turn")
+                        help="how early the streamer wakes for its precise wait, ms (default: "
+                             "its own, 3; 0 is a plain timer, as before it had one); several: "
+                             "each in turn")
     parser.add_argument("--loop-work-ms", type=float, default=0.0,
                         help="other work on the event loop: this many ms of Python every 10 ms")
     args = parser.parse_args()
@@ -206,8 +214,8 @@ def main() -> int:
             f"  {rate_hz:g} Hz{spin}: {stats.count} sent, rate {stats.rate_hz:.2f} Hz, "
             f"{stats.missed} missed, {stats.errors} errors; jitter median "
             f"{stats.jitter_median_ms:.2f} ms, p99 {stats.jitter_p99_ms:.2f} ms, max "
-            f"{stats.jitter_max_ms:.2f} ms; replans meanwhile: "
-            f"{replans.value}",  # type: ignore[attr-defined]
+            f"{stats.jitter_max_ms:.2f} ms; streaming process CPU {100 * cpu_share[0]:.1f} % "
+            f"of a core; replans meanwhile: {replans.value}",  # type: ignore[attr-defined]
             flush=True,
         )
     return 0

@@ -7,9 +7,13 @@ never drifts however long each tick takes. A tick that wakes after the next one 
 counts the ticks it skipped as *missed*: there are no bursts of stale setpoints after a stall.
 The jitter of a tick is its send time minus its scheduled time. asyncio's selector rounds its
 timeout up to whole milliseconds, so a timer alone is up to about 1 ms late (median 0.9 ms, p99
-2.4 ms at 50 Hz while the planner runs). The streamer therefore wakes ``spin_s`` (1.5 ms) early
-and waits out the rest on the clock, which takes 0.5-1.5 ms of one core per tick (3-7 % of a core
-at 50 Hz, about half that at 20 Hz); ``docs/companion-results.md`` has the figures. With an
+2.4 ms at 50 Hz while the planner runs), and later when other callbacks run. The streamer
+therefore wakes ``spin_s`` (3 ms) early, makes the setpoint, sleeps on the system timer until
+``SPIN_TAIL_S`` (0.5 ms) before the tick (the GIL released) and spins the rest on the clock. In
+flight, 99 % of the loop's wake-ups came within 3 ms: woken 1.5 ms early, as before, the p99
+jitter was 1.5-1.9 ms. The wait blocks the loop for up to ``spin_s`` per tick but spins only its
+tail: 12.5 % of a core for the streaming process at 50 Hz against 9.7 % woken 1.5 ms early
+(16.3 % spinning all of 3 ms); ``docs/companion-results.md`` has the figures. With an
 injected clock (virtual time in tests) there is nothing to spin on, and ``spin_s`` is 0. While it
 streams on the real clock it also shortens the interpreter's thread switch interval to 0.5 ms
 (``GIL_SWITCH_S``; Python's default is 5 ms), so that a thread of the flight's own that runs
@@ -67,8 +71,13 @@ FloatArray = NDArray[np.float64]
 #: Accepted stream rates (PX4 needs more than 2 Hz to stay in offboard).
 MIN_RATE_HZ = 5.0
 MAX_RATE_HZ = 50.0
-#: How long before a tick is due the streamer wakes, to wait out the rest on the clock.
-SPIN_S = 0.0015
+#: How long before a tick is due the streamer wakes, to wait out the rest precisely: asyncio's
+#: timer is up to about 1 ms late by itself and later when other callbacks run, and in flight
+#: 99 % of its wake-ups came within 3 ms.
+SPIN_S = 0.003
+#: The last part of that wait, spun on the clock; the part before it sleeps on the system timer
+#: (precise to a few tens of microseconds), leaving the core and the GIL to others.
+SPIN_TAIL_S = 0.0005
 #: The interpreter's thread switch interval while streaming: a worker thread running Python (the
 #: map update, the camera) holds the GIL at most this long when the streamer's tick is due.
 GIL_SWITCH_S = 0.0005
@@ -363,6 +372,9 @@ class SetpointStreamer:
                 self._clamped += 1
             if self.spin_s:
                 clock = self._clock
+                rest_s = scheduled_s - clock() - SPIN_TAIL_S
+                if rest_s > 0:  # the system timer, with the GIL released for other threads
+                    time.sleep(rest_s)  # noqa: ASYNC251 - blocks the loop no longer than a spin
                 while clock() < scheduled_s:  # the last part, at the clock's own resolution
                     pass
             sent_s = self._clock()

@@ -18,7 +18,7 @@ from companion.autopilot import MavsdkAutopilot
 from companion.errors import FlightConfigError, VehicleError
 from companion.interfaces import Setpoint
 from companion.safety import Geofence
-from companion.streamer import SetpointStreamer, StreamerStats
+from companion.streamer import SPIN_TAIL_S, SetpointStreamer, StreamerStats
 from mission.trajectory import State, plan_trajectory
 from sitl.autopilot import MockAutopilot
 from tests.companion.vehicle_fixtures import FIELD_FRAME, flying_pair, wait_truth
@@ -254,6 +254,25 @@ async def test_on_the_real_clock_each_setpoint_is_for_its_tick_and_never_sent_ea
         low = traj.state_at(min(due_s - start, traj.duration_s)).position[0]
         high = traj.state_at(min(sent_s - start, traj.duration_s)).position[0]
         assert low - 1e-9 <= setpoint.position_m[0] <= high + 1e-9, k
+
+
+async def test_the_precise_wait_sleeps_and_spins_only_its_tail() -> None:
+    """Woken ``spin_s`` early, the streamer sleeps on the system timer and spins only the last
+    ``SPIN_TAIL_S``: its thread's CPU over 50 ticks stays far below what spinning the whole
+    wait would burn (the thread's own CPU time, so other threads of the process do not count,
+    and a busy machine only lowers it)."""
+    recorder = _Recorder()
+    streamer = SetpointStreamer(recorder, 50.0, fence=FENCE)  # type: ignore[arg-type]
+    assert streamer.spin_s > 4 * SPIN_TAIL_S
+    streamer.hold_at([1.0, 1.0, 5.0])
+    cpu0 = time.thread_time()
+    task = asyncio.create_task(streamer.run())
+    await until(lambda: len(recorder.sent) >= 51, 10.0, "51 setpoints")
+    streamer.stop()
+    await task
+    cpu_s = time.thread_time() - cpu0
+    spinning_all_s = 50 * streamer.spin_s * 0.5  # even if every wake-up were half the wait late
+    assert cpu_s < spinning_all_s, (cpu_s, spinning_all_s)
 
 
 async def test_a_gap_opens_just_after_a_setpoint_and_at_once_without_a_stream() -> None:
