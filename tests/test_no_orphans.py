@@ -13,40 +13,14 @@ from pathlib import Path
 
 import pytest
 
+from tests.processes import descendants, wait_gone
+
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
-
-
-def _children(pid: int) -> set[int]:
-    """Every descendant of ``pid`` (from /proc)."""
-    parents: dict[int, int] = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        parents[int(entry.name)] = int(fields[1])
-    found: set[int] = set()
-    frontier = {pid}
-    while frontier:
-        frontier = {c for c, p in parents.items() if p in frontier} - found
-        found |= frontier
-    return found
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
 
 
 def _python_workers(pid: int) -> set[int]:
     out = set()
-    for child in _children(pid):
+    for child in descendants(pid):
         try:
             cmd = Path(f"/proc/{child}/cmdline").read_bytes()
         except OSError:
@@ -71,10 +45,7 @@ def _kill_and_check(argv: list[str], cwd: Path) -> None:
         time.sleep(1.0)  # the workers are running, not starting
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
-        deadline = time.monotonic() + 10.0
-        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        left = [w for w in workers if _alive(w)]
+        left = wait_gone(workers, 10.0)
         assert not left, f"worker processes {left} outlived their killed parent"
     finally:
         if proc.poll() is None:
@@ -106,7 +77,7 @@ def test_a_killed_test_run_leaves_no_command_running(tmp_path: Path) -> None:
         while time.monotonic() < deadline and not _python_workers(proc.pid):
             assert proc.poll() is None, "the test run ended before its flight started"
             time.sleep(0.2)
-        for child in _children(proc.pid):
+        for child in descendants(proc.pid):
             try:
                 commands.add(child) if b"cli" in Path(f"/proc/{child}/cmdline").read_bytes() \
                     else None
@@ -116,10 +87,7 @@ def test_a_killed_test_run_leaves_no_command_running(tmp_path: Path) -> None:
         assert len(commands) >= 3, commands  # the mock, the flight and its planner worker
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
-        deadline = time.monotonic() + 10.0
-        while any(_alive(c) for c in commands) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not [c for c in commands if _alive(c)]
+        assert not wait_gone(commands, 10.0)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -5,7 +5,11 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
+import signal
+import subprocess
 import sys
+import time
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -14,7 +18,8 @@ import aiomqtt
 import pytest
 
 from companion.records import load_checkpoint, read_events
-from tests.waiting import await_until
+from tests.processes import descendants, wait_gone
+from tests.waiting import await_until, wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -109,3 +114,40 @@ async def test_sitl_mission_flies_maps_replans_and_lands(mosquitto: Any, tmp_pat
     detections = [json.loads(p) for p in received["detections"]]
     assert any(d["detections"] for d in detections)
     assert received["map/png"][-1].startswith(b"\x89PNG")
+
+
+def test_ctrl_c_mid_survey_returns_and_lands_on_the_mock_in_its_own_process(
+    tmp_path: Path,
+) -> None:
+    """The terminal's Ctrl-C reaches the whole process group of ``weedscout sitl``: the flight
+    returns the vehicle and lands it before exiting with 130, which needs the mock PX4 (in a
+    process of its own) to outlive the signal; afterwards no process of the run is left."""
+    out = tmp_path / "records"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli", "sitl", "--budget-s", "90", "--seed", "4", "--out",
+         str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+        # a child of a shell's background job starts with SIGINT ignored: give Ctrl-C back
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # noqa: PLW1509
+    try:
+        def surveying() -> bool:
+            return any("offboard_started" in events.read_text()
+                       for events in out.glob("*/events.jsonl"))
+
+        wait_until(surveying, 120, "the survey flying offboard", period_s=0.2)
+        time.sleep(2.0)
+        run = descendants(proc.pid) | {proc.pid}  # the mock among them
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=150)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130, err[-3000:]
+    (events_file,) = out.glob("*/events.jsonl")
+    events = read_events(events_file)
+    ended = next(e for e in events if e["type"] == "survey_ended")
+    assert ended["fields"]["reaction"] == "return"
+    kinds = [e["type"] for e in events]
+    assert "landed" in kinds and kinds[-1] == "flight_finished"
+    assert not wait_gone(run, 10.0), "processes of the run outlived it"

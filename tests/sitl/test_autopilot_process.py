@@ -9,7 +9,6 @@ import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import pytest
 
@@ -18,23 +17,9 @@ from pymavlink import mavutil
 
 from sitl.autopilot import AutopilotConfig, AutopilotError, LinkConfig
 from sitl.autopilot.process import AutopilotProcess
+from tests.processes import alive, wait_gone
 
 pytestmark = pytest.mark.timeout(90)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
-def _wait_gone(pid: int, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while _alive(pid) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return not _alive(pid)
 
 
 def test_it_answers_over_mavlink_and_stops() -> None:
@@ -57,7 +42,7 @@ def test_it_answers_over_mavlink_and_stops() -> None:
         finally:
             conn.close()
     assert not mock.running
-    assert _wait_gone(pid, 5.0)
+    assert not wait_gone([pid], 5.0)
 
 
 def test_a_link_it_cannot_open_is_an_error_that_names_it() -> None:
@@ -86,10 +71,10 @@ def test_the_terminals_ctrl_c_spares_it_and_its_parents_death_ends_it() -> None:
         child = int(parent.stdout.readline())
         os.killpg(parent.pid, signal.SIGINT)  # what Ctrl-C sends: the foreground process group
         time.sleep(1.0)
-        assert _alive(child), "Ctrl-C ended the vehicle while the flight was still on it"
+        assert alive(child), "Ctrl-C ended the vehicle while the flight was still on it"
         parent.kill()  # SIGKILL: no stop message, only the pipe closing
         parent.wait(timeout=10)
-        assert _wait_gone(child, 10.0), "the mock outlived its killed parent"
+        assert not wait_gone([child], 10.0), "the mock outlived its killed parent"
     finally:
         if parent.poll() is None:
             parent.kill()
