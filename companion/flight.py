@@ -29,8 +29,8 @@ import dataclasses
 import logging
 import math
 import time
-from collections.abc import Callable, Coroutine
-from typing import TYPE_CHECKING, Any, TypeVar
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -82,8 +82,6 @@ if TYPE_CHECKING:
     from mission.planner import Plan
 
 __all__ = ["Flight", "FlightSummary", "SurveyEnded"]
-
-T = TypeVar("T")
 
 log = logging.getLogger(__name__)
 
@@ -191,12 +189,6 @@ class Flight:
             self._current = (self._current[0], now)  # plan on from the hover, now
             self._event("resumed")
 
-    async def _start_step(self, make_step: Callable[[], Coroutine[Any, Any, T]], phase: str,
-                          modes: frozenset[str] | None = None) -> T:
-        """One step before the survey's tasks run, watched for abort, pause and, with
-        ``modes``, the pilot (:class:`companion.start_steps.StartSteps`)."""
-        return await self._steps.run(make_step, phase, modes)
-
     # --- the whole flight ----------------------------------------------------------------------
 
     async def run(self) -> FlightSummary:
@@ -272,7 +264,7 @@ class Flight:
                 lambda: self._request(start, self.spent_s), attempts, self._planner_failed)
 
         try:
-            plan = await self._start_step(first_plan, "first plan", frozenset({"HOLD"}))
+            plan = await self._steps.run(first_plan, "first plan", frozenset({"HOLD"}))
         except PlannerError as exc:
             return (f"planner_failed: no first plan in {cfg.replanning.first_plan_attempts} "
                     f"attempts ({exc})", end_reaction(cfg.mission.end_action))
@@ -280,7 +272,7 @@ class Flight:
             return "nothing left to learn", end_reaction(self.config.mission.end_action)
         refuse_invalid_plan(self.fence, plan.trajectory, self.config.safety)  # before offboard
         first = setpoint_at(plan.trajectory, 0.0)
-        await self._start_step(lambda: ap.start_offboard(self.fence.clamp(first)[0]),
+        await self._steps.run(lambda: ap.start_offboard(self.fence.clamp(first)[0]),
                                "offboard start", frozenset({"HOLD", "OFFBOARD"}))
         now = self.clock()
         self._swap(plan, now)

@@ -45,6 +45,7 @@ WATCH_S = 0.1
 #: never move the clock on).
 CLOCK_SLACK_S = 1e-3
 
+
 def taken_over(autopilot: Autopilot, modes: frozenset[str]) -> Callable[[], SurveyEnded | None]:
     """A watch: RELEASE once the flight mode is neither one of ``modes`` nor the one the step
     started in, or the vehicle armed at the start is disarmed (the pilot, or the autopilot's
