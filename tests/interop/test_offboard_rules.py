@@ -14,6 +14,7 @@ computer would, while the test watches the GCS link.
 
 from __future__ import annotations
 
+import contextlib
 import struct
 import time
 from typing import TYPE_CHECKING, Any
@@ -33,7 +34,7 @@ from tests.interop.conftest import (
 from tests.interop.offboard_stream import POSITION_ONLY, SetpointStream
 
 if TYPE_CHECKING:
-    from collections.abc import Iterator
+    from collections.abc import Callable, Iterator
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -43,9 +44,11 @@ LOSS_T_S = 0.5  # COM_OF_LOSS_T in these tests
 FAIL_ACT_T_S = 1.0  # COM_FAIL_ACT_T (TEST_PARAMS)
 
 
-@pytest.fixture
-def offboard() -> Iterator[tuple[Gcs, SetpointStream]]:
-    for gcs in gcs_session({"COM_OF_LOSS_T": LOSS_T_S}):
+def offboard_session(
+    clock: Callable[[], float] = time.monotonic,
+) -> Iterator[tuple[Gcs, SetpointStream]]:
+    """A mock on ``clock`` with its ground station, and a setpoint stream to it (not started)."""
+    for gcs in gcs_session({"COM_OF_LOSS_T": LOSS_T_S}, clock=clock):
         address = gcs.autopilot.link_address("gcs")
         assert address is not None
         stream = SetpointStream(address[1])
@@ -53,6 +56,11 @@ def offboard() -> Iterator[tuple[Gcs, SetpointStream]]:
             yield gcs, stream
         finally:
             stream.stop()
+
+
+@pytest.fixture
+def offboard() -> Iterator[tuple[Gcs, SetpointStream]]:
+    yield from offboard_session()
 
 
 def _switch_to_offboard(conn: Any) -> int:
@@ -130,23 +138,18 @@ def test_a_stall_of_the_autopilot_itself_is_not_a_lost_stream() -> None:
     def clock() -> float:
         return time.monotonic() + jump[0]
 
-    for gcs in gcs_session({"COM_OF_LOSS_T": LOSS_T_S}, clock=clock):
-        address = gcs.autopilot.link_address("gcs")
-        assert address is not None
-        stream = SetpointStream(address[1])
-        try:
-            stream.start()
-            time.sleep(0.3)
-            assert _switch_to_offboard(gcs.conn) == M.MAV_RESULT_ACCEPTED
-            gcs.autopilot.wait_until(lambda s: s.mode.value == "Offboard", timeout_s=5.0,
-                                     what="Offboard")  # the state is published per step
-            jump[0] += 1.0
-            deadline = time.monotonic() + 1.0
-            while time.monotonic() < deadline:
-                assert gcs.autopilot.state().mode.value == "Offboard"
-                time.sleep(0.02)
-        finally:
-            stream.stop()
+    with contextlib.closing(offboard_session(clock)) as session:  # closed on a failure too
+        gcs, stream = next(session)
+        stream.start()
+        time.sleep(0.3)
+        assert _switch_to_offboard(gcs.conn) == M.MAV_RESULT_ACCEPTED
+        gcs.autopilot.wait_until(lambda s: s.mode.value == "Offboard", timeout_s=5.0,
+                                 what="Offboard")  # the state is published per step
+        jump[0] += 1.0
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            assert gcs.autopilot.state().mode.value == "Offboard"
+            time.sleep(0.02)
 
 
 def test_com_obl_rc_act_hold_stays_in_hold(offboard: tuple[Gcs, SetpointStream]) -> None:
