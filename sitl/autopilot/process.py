@@ -80,18 +80,17 @@ class AutopilotProcess:
         try:
             if not ours.poll(START_TIMEOUT_S):
                 raise AutopilotError(f"the mock autopilot did not start in {START_TIMEOUT_S:g} s")
-            kind, value = ours.recv()
-        except EOFError:
-            self.stop()
-            raise AutopilotError(
-                f"the mock autopilot process ended while starting (exit code {proc.exitcode})"
-            ) from None
-        except AutopilotError:
+            try:
+                kind, value = ours.recv()
+            except EOFError:
+                proc.join(STOP_TIMEOUT_S)
+                raise AutopilotError(f"the mock autopilot process ended while starting (exit "
+                                     f"code {proc.exitcode})") from None
+            if kind != "ready":
+                raise AutopilotError(f"the mock autopilot did not start: {value}")
+        except BaseException:  # a Ctrl-C while it starts, too: no child left behind
             self.stop()
             raise
-        if kind != "ready":
-            self.stop()
-            raise AutopilotError(f"the mock autopilot did not start: {value}")
         self._addresses = dict(value)
         log.info("mock autopilot in process %d, links %s", proc.pid, self._addresses)
 
