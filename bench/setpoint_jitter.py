@@ -132,13 +132,11 @@ async def loop_work(chunk_ms: float) -> None:
         await asyncio.sleep(0.01)
 
 
-#: The CPU of the streaming process during the last window, in cores (its event loop, the
-#: streamer, MAVSDK's Python side; the planner load and the mock run in processes of their own).
-cpu_share = [0.0]
-
-
 async def stream_once(port: int, rate_hz: float, duration_s: float,
-                      spin_s: float | None = None, loop_work_ms: float = 0.0) -> StreamerStats:
+                      spin_s: float | None = None,
+                      loop_work_ms: float = 0.0) -> tuple[StreamerStats, float]:
+    """The stream's statistics and this process's CPU over the window, in cores (its event
+    loop, the streamer, MAVSDK's Python side; the planner load and the mock run elsewhere)."""
     frame = FieldFrame(DEFAULT_HOME)
     autopilot = MavsdkAutopilot(f"udpin://127.0.0.1:{port}", frame)
     try:
@@ -156,7 +154,7 @@ async def stream_once(port: int, rate_hz: float, duration_s: float,
         work = asyncio.create_task(loop_work(loop_work_ms)) if loop_work_ms > 0 else None
         cpu0 = time.process_time()
         await asyncio.sleep(duration_s)  # the measurement window
-        cpu_share[0] = (time.process_time() - cpu0) / duration_s
+        cpu_share = (time.process_time() - cpu0) / duration_s
         streamer.stop()
         await task
         if work is not None:
@@ -165,7 +163,7 @@ async def stream_once(port: int, rate_hz: float, duration_s: float,
         await autopilot.stop_offboard()
         if mode != "OFFBOARD":
             print(f"    warning: the vehicle left offboard during the run (mode {mode})")
-        return streamer.stats()
+        return streamer.stats(), cpu_share
     finally:
         await autopilot.close()
 
@@ -204,7 +202,7 @@ def main() -> int:
         spin_s = None if spin_ms is None else spin_ms / 1e3
         try:
             with planner_load(args.load) as replans:
-                stats = asyncio.run(stream_once(port, rate_hz, args.duration_s, spin_s,
+                stats, cpu_share = asyncio.run(stream_once(port, rate_hz, args.duration_s, spin_s,
                                                 args.loop_work_ms))
         finally:
             stop.set()
@@ -214,7 +212,7 @@ def main() -> int:
             f"  {rate_hz:g} Hz{spin}: {stats.count} sent, rate {stats.rate_hz:.2f} Hz, "
             f"{stats.missed} missed, {stats.errors} errors; jitter median "
             f"{stats.jitter_median_ms:.2f} ms, p99 {stats.jitter_p99_ms:.2f} ms, max "
-            f"{stats.jitter_max_ms:.2f} ms; streaming process CPU {100 * cpu_share[0]:.1f} % "
+            f"{stats.jitter_max_ms:.2f} ms; streaming process CPU {100 * cpu_share:.1f} % "
             f"of a core; replans meanwhile: {replans.value}",  # type: ignore[attr-defined]
             flush=True,
         )
