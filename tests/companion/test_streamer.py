@@ -256,23 +256,31 @@ async def test_on_the_real_clock_each_setpoint_is_for_its_tick_and_never_sent_ea
         assert low - 1e-9 <= setpoint.position_m[0] <= high + 1e-9, k
 
 
-async def test_the_precise_wait_sleeps_and_spins_only_its_tail() -> None:
-    """Woken ``spin_s`` early, the streamer sleeps on the system timer and spins only the last
-    ``SPIN_TAIL_S``: its thread's CPU over 50 ticks stays far below what spinning the whole
-    wait would burn (the thread's own CPU time, so other threads of the process do not count,
-    and a busy machine only lowers it)."""
+async def _thread_cpu_over_50_ticks(spin_s: float | None) -> float:
+    """The CPU time of this thread (the event loop's) while a hover streams 50 ticks at 50 Hz."""
     recorder = _Recorder()
-    streamer = SetpointStreamer(recorder, 50.0, fence=FENCE)  # type: ignore[arg-type]
-    assert streamer.spin_s > 4 * SPIN_TAIL_S
+    streamer = SetpointStreamer(recorder, 50.0, fence=FENCE, spin_s=spin_s)  # type: ignore[arg-type]
     streamer.hold_at([1.0, 1.0, 5.0])
     cpu0 = time.thread_time()
     task = asyncio.create_task(streamer.run())
     await until(lambda: len(recorder.sent) >= 51, 10.0, "51 setpoints")
     streamer.stop()
     await task
-    cpu_s = time.thread_time() - cpu0
-    spinning_all_s = 50 * streamer.spin_s * 0.5  # even if every wake-up were half the wait late
-    assert cpu_s < spinning_all_s, (cpu_s, spinning_all_s)
+    return time.thread_time() - cpu0
+
+
+async def test_the_precise_wait_sleeps_and_spins_only_its_tail() -> None:
+    """Woken ``spin_s`` early, the streamer sleeps on the system timer and spins only the last
+    ``SPIN_TAIL_S``: the CPU its wait adds over 50 ticks, against the same stream on a plain
+    timer in the same run (so the loop's own cost, which a busy machine inflates, cancels), is
+    far below what spinning the slept part would burn (the thread's own CPU time, so other
+    threads of the process do not count)."""
+    spin_s = SetpointStreamer(_Recorder(), 50.0, fence=FENCE).spin_s  # type: ignore[arg-type]
+    assert spin_s > 4 * SPIN_TAIL_S
+    plain_s = await _thread_cpu_over_50_ticks(0.0)
+    precise_s = await _thread_cpu_over_50_ticks(None)
+    spinning_slept_part_s = 50 * (spin_s - SPIN_TAIL_S) * 0.5  # even were each wake-up half late
+    assert precise_s - plain_s < spinning_slept_part_s, (precise_s, plain_s, spinning_slept_part_s)
 
 
 async def test_a_gap_opens_just_after_a_setpoint_and_at_once_without_a_stream() -> None:
