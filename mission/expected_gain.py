@@ -19,7 +19,9 @@ For ``k <= EXACT_MAX`` the ``2^k`` label sequences are enumerated (exact). With 
 given the class, is taken as normal with its exact mean and variance: integrated by
 ``QUADRATURE_NODES``-point Gauss-Hermite quadrature for the entropy, by the normal distribution
 function for the classification band (``tests/mission/test_expected_gain.py`` measures the error
-against Monte Carlo).
+against Monte Carlo). Cells seen by the same looks from the same log-odds have the same gain, and
+most cells share both with others (seen by the same images, with the same labels): each distinct
+cell is computed once, and the total is the same to the bit.
 
 Positions, footprints and the clipping of the curves are those of :mod:`mission.gain_kernel`.
 The function below is plain Python on arrays and is the reference; numba compiles it to
@@ -46,6 +48,8 @@ EXACT_MAX = 8
 ENUMERATED_WITH_REST = 6
 #: Gauss-Hermite nodes of that integral.
 QUADRATURE_NODES = 8
+#: The most slots of the memo of distinct cells in one call (at most half are filled); 0: none.
+MEMO_SLOTS = 1 << 15
 
 
 def quadrature() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -160,9 +164,43 @@ def expected_gain_python(
     sums = np.empty(size, dtype=np.float64)
     like_w = np.empty(size, dtype=np.float64)
     like_nw = np.empty(size, dtype=np.float64)
+    # The memo: a cell's gain depends only on which looks see it and on its log-odds, and most
+    # cells share both with others (seen by the same images, with the same labels). An
+    # open-addressing table keyed by (the looks as a bit mask, the log-odds) holds each distinct
+    # cell's gain, computed once. The total still adds every cell's gain in raster order, so it
+    # is the same to the bit. Paths of more looks than a mask holds go without it.
+    memo = n <= 62 and MEMO_SLOTS > 0
+    slots = 16
+    while slots < 2 * (y1 - y0) * (x1 - x0) and slots < MEMO_SLOTS:
+        slots *= 2
+    memo_used = np.zeros(slots, dtype=np.bool_)
+    memo_mask = np.empty(slots, dtype=np.int64)
+    memo_start = np.empty(slots, dtype=np.float64)
+    memo_gain = np.empty(slots, dtype=np.float64)
+    memo_free = slots // 2  # then no new entries: probes stay short
+    masks = np.zeros((y1 - y0, x1 - x0) if memo else (0, 0), dtype=np.int64)
+    if memo:  # each cell's looks, painted window by window
+        for m in range(n):
+            for iy in range(windows[m, 0] - y0, windows[m, 1] - y0):
+                for ix in range(windows[m, 2] - x0, windows[m, 3] - x0):
+                    masks[iy, ix] |= 1 << m
     total = 0.0
     for iy in range(y0, y1):
         for ix in range(x0, x1):
+            start = log_odds[iy, ix]
+            mask = masks[iy - y0, ix - x0] if memo else -1
+            if mask == 0:
+                continue
+            slot = -1
+            if memo and abs(start) < 1e6:  # a hash that overflows in neither int64 nor Python
+                slot = (mask % 2147483647) * 40503 + math.floor(start * 4096.0) * 97
+                slot = (slot ^ (slot >> 15)) & (slots - 1)
+                while memo_used[slot] and not (memo_mask[slot] == mask
+                                               and memo_start[slot] == start):
+                    slot = (slot + 1) & (slots - 1)
+                if memo_used[slot]:
+                    total += memo_gain[slot]
+                    continue
             count = 0
             for m in range(n):
                 if windows[m, 0] <= iy < windows[m, 1] and windows[m, 2] <= ix < windows[m, 3]:
@@ -170,7 +208,6 @@ def expected_gain_python(
                     count += 1
             if count == 0:
                 continue
-            start = log_odds[iy, ix]
             p0 = 1.0 / (1.0 + math.exp(-start))
             before = _score(start, information, lo, hi)
             exact = count if count <= EXACT_MAX else ENUMERATED_WITH_REST
@@ -215,7 +252,14 @@ def expected_gain_python(
                         sums[a] + mean_w, sd_w, information, lo, hi, nodes, weights)
                     after += (1.0 - p0) * like_nw[a] * _expect(
                         sums[a] + mean_nw, sd_nw, information, lo, hi, nodes, weights)
-            total += before - after
+            gain = before - after
+            if slot >= 0 and memo_free > 0:
+                memo_used[slot] = True
+                memo_mask[slot] = mask
+                memo_start[slot] = start
+                memo_gain[slot] = gain
+                memo_free -= 1
+            total += gain
     return total
 
 

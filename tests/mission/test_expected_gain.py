@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from mission import expected_gain
 from mission.config import MissionConfig, mission_config_from_dict
 from mission.errors import ConfigError
 from mission.expected_gain import EXACT_MAX
@@ -106,6 +107,32 @@ def test_compiled_kernel_equals_its_python_reference(gain: Gain) -> None:
         compiled = prediction.expected_path_gain(positions, gain)
         reference = prediction.expected_path_gain(positions, gain, compiled=False)
         assert compiled == pytest.approx(reference, rel=1e-9, abs=1e-9)
+
+
+def _levelled_map(seed: int) -> WeedMap:
+    """A map of few distinct log-odds, as a mission's is: cells seen by the same images with
+    the same labels share their value."""
+    rng = np.random.default_rng(seed)
+    levels = np.array([0.0, -0.7, -1.4, 0.9, 2.2])
+    return WeedMap(FIELD, CONFIG.map, rng.choice(levels, FIELD.shape, p=[.4, .3, .15, .1, .05]))
+
+
+@pytest.mark.parametrize("gain", [Gain.INFORMATION, Gain.CLASSIFICATION])
+def test_the_memo_of_distinct_cells_changes_nothing(
+    gain: Gain, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rng = np.random.default_rng(8)
+    prediction = Prediction(_levelled_map(8), SENSOR)
+    for k in (1, 6, EXACT_MAX + 3, 70):  # 70 looks: more than a mask holds, no memo
+        positions = _path(rng, k, 4.0)
+        with_memo = prediction.expected_path_gain(positions, gain, compiled=False)
+        compiled = prediction.expected_path_gain(positions, gain)
+        with monkeypatch.context() as m:
+            m.setattr(expected_gain, "MEMO_SLOTS", 0)
+            without = prediction.expected_path_gain(positions, gain, compiled=False)
+        assert with_memo == without, (k, with_memo, without)
+        assert compiled == pytest.approx(without, rel=1e-9, abs=1e-9)
+        assert without != 0.0
 
 
 @pytest.mark.parametrize("gain", [Gain.INFORMATION, Gain.CLASSIFICATION])
