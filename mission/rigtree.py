@@ -46,6 +46,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -57,7 +58,7 @@ from mission.map import WeedMap, cell_entropy
 from mission.objectives import Gain, Prediction
 from mission.planner import Plan, PlanDiagnostics, measurement_times
 from mission.trajectory import DynamicLimits, State, Trajectory, TrajectoryConfig, plan_trajectory
-from mission.trajectory.plan import rest_to_rest_segment
+from mission.trajectory.plan import rest_to_rest_duration_s, rest_to_rest_segment
 from mission.validate import is_int, positive_number
 
 if TYPE_CHECKING:
@@ -116,8 +117,8 @@ class Vertex:
     measurement for a root that is the vehicle's state with the camera not yet due);
     ``information`` the predicted entropy removed from the plan's start up to and including it
     (nats); ``shot`` the camera slot of its measurement (time ``first + shot * period``; -1 for
-    none); ``edge`` the trajectory from the parent (or, for a scan root, from the vehicle's state),
-    ``None`` when there is no travel.
+    none); ``travel`` the trajectory from the parent (or, for a scan root, from the vehicle's
+    state), or what builds it, ``None`` when there is no travel (see :attr:`edge`).
     """
 
     index: int
@@ -126,8 +127,15 @@ class Vertex:
     cost_s: float
     information: float
     shot: int
-    edge: Trajectory | None
+    travel: Trajectory | Callable[[], Trajectory] | None
     closed: bool
+
+    @property
+    def edge(self) -> Trajectory | None:
+        """The trajectory from the parent. A rest-to-rest edge is built when asked: a tree
+        times tens of thousands of edges and flies a few."""
+        travel = self.travel
+        return travel() if callable(travel) else travel
 
 
 @dataclass(frozen=True, slots=True)
@@ -255,11 +263,14 @@ class RigTree:
             self.extensions.append(Extension(parent, True, None))
             return None
         root = self.root_state
+        edge: Trajectory | Callable[[], Trajectory]
         if parent == 0 and (np.any(root.velocity) or np.any(root.acceleration)):
             edge = plan_trajectory(root, x_new[None, :], self.limits, self.trajectory)
-        else:  # rest to rest: the closed form, the same trajectory without a solve
-            edge = rest_to_rest_segment(p.position, x_new, self.limits, self.trajectory)
-        shot = self.camera_slot(p.cost_s + edge.duration_s, p.shot)
+            duration = edge.duration_s
+        else:  # rest to rest: the closed form, timed now and built only if flown
+            duration = rest_to_rest_duration_s(p.position, x_new, self.limits, self.trajectory)
+            edge = partial(rest_to_rest_segment, p.position, x_new, self.limits, self.trajectory)
+        shot = self.camera_slot(p.cost_s + duration, p.shot)
         cost = self.first_s + shot * self.period_s
         gain, block = self.measure(parent, x_new)
         information = p.information + gain

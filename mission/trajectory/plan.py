@@ -315,7 +315,39 @@ def rest_to_rest_segment(
         _check_settings(State.at_rest(a), limits, config)
     if not config.end_at_rest:
         return plan_trajectory(State.at_rest(a), b[None, :], limits, config)
-    profile, speed_peak, accel_peak = _unit_segment(
+    time_s, speed, accel = _rest_to_rest_peaks(a, b, limits, config)
+    profile = _unit_segment(config.n_coefficients, config.derivative,
+                            config.samples_per_segment)[0]
+    step = b - a
+    coeffs = profile[None, :, None] * step[None, None, :]
+    coeffs[0, 0] += a
+    return Trajectory(
+        coefficients=coeffs,
+        segment_times_s=np.array([time_s]),
+        vertices=np.stack([a, b]),
+        cost_derivative=config.derivative,
+        feasible=speed <= limits.speed_m_s and accel <= limits.accel_m_s2,
+        max_speed_m_s=speed,
+        max_accel_m_s2=accel,
+    )
+
+
+def rest_to_rest_duration_s(
+    start: NDArray[np.float64], end: NDArray[np.float64], limits: DynamicLimits,
+    config: TrajectoryConfig,
+) -> float:
+    """The ``duration_s`` of ``rest_to_rest_segment(start, end, limits, config)`` (to the bit),
+    without building it: for a tree that times many edges and flies few. ``start`` and ``end``
+    are finite ``(3,)`` arrays and ``config`` ends at rest (not checked)."""
+    return _rest_to_rest_peaks(start, end, limits, config)[0]
+
+
+def _rest_to_rest_peaks(
+    a: NDArray[np.float64], b: NDArray[np.float64], limits: DynamicLimits,
+    config: TrajectoryConfig,
+) -> tuple[float, float, float]:
+    """The rest-to-rest segment's time, peak speed and peak acceleration (stretched if needed)."""
+    _, speed_peak, accel_peak = _unit_segment(
         config.n_coefficients, config.derivative, config.samples_per_segment
     )
     step = b - a
@@ -328,17 +360,7 @@ def rest_to_rest_segment(
     if worst > 1.0 and config.max_stretch_iterations:
         stretch = worst / TARGET
         time_s, speed, accel = time_s * stretch, speed / stretch, accel / (stretch * stretch)
-    coeffs = profile[None, :, None] * step[None, None, :]
-    coeffs[0, 0] += a
-    return Trajectory(
-        coefficients=coeffs,
-        segment_times_s=np.array([time_s]),
-        vertices=np.stack([a, b]),
-        cost_derivative=config.derivative,
-        feasible=speed <= limits.speed_m_s and accel <= limits.accel_m_s2,
-        max_speed_m_s=speed,
-        max_accel_m_s2=accel,
-    )
+    return time_s, speed, accel
 
 
 def hold_trajectory(position: ArrayLike, duration_s: float) -> Trajectory:

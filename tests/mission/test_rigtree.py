@@ -67,8 +67,10 @@ def test_plans_fit_the_remaining_budget_and_closed_vertices_are_never_extended(
     for v in tree.vertices[1:]:
         assert v.parent is not None
         parent = tree.vertices[v.parent]
-        assert v.edge is not None
-        assert v.cost_s >= parent.cost_s + v.edge.duration_s - 1e-9
+        edge = v.edge  # built when asked: from the parent's position to the vertex's, at rest
+        assert edge is not None
+        assert np.array_equal(edge.vertices, [parent.position, v.position])
+        assert v.cost_s >= parent.cost_s + edge.duration_s - 1e-9
         assert v.shot > parent.shot
 
 

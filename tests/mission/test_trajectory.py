@@ -525,8 +525,9 @@ def test_types_pickle_for_process_workers() -> None:
 
 
 def test_the_closed_form_rest_to_rest_segment_is_the_general_solution() -> None:
-    """RIG-tree's edges: the scaled profile equals the solved and stretched trajectory."""
-    from mission.trajectory.plan import rest_to_rest_segment
+    """RIG-tree's edges: the scaled profile equals the solved and stretched trajectory, and its
+    time alone (what the tree computes for every edge) is the built segment's to the bit."""
+    from mission.trajectory.plan import rest_to_rest_duration_s, rest_to_rest_segment
 
     rng = np.random.default_rng(7)
     limits = DynamicLimits(3.0, 1.5)
@@ -537,6 +538,7 @@ def test_the_closed_form_rest_to_rest_segment_is_the_general_solution() -> None:
             general = plan_trajectory(State.at_rest(a), b[None, :], limits, config)
             closed = rest_to_rest_segment(a, b, limits, config)
             assert closed.duration_s == pytest.approx(general.duration_s, abs=1e-9)
+            assert rest_to_rest_duration_s(a, b, limits, config) == closed.duration_s
             t = np.linspace(0.0, general.duration_s, 40)
             assert np.abs(closed.positions(t) - general.positions(t)).max() < 1e-9
             assert closed.feasible == general.feasible
