@@ -51,6 +51,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mission import tree_kernel
 from mission.errors import ConfigError, PlanningError
 from mission.field import CellWindow, Field
 from mission.lattice import LatticeConfig
@@ -190,12 +191,18 @@ class RigTree:
         self.evaluations = 0
         self.pruned = 0
         self._root_log_odds = root_map.log_odds.copy()
-        self._blocks: list[tuple[CellWindow, NDArray[np.float64]] | None] = []
         capacity = 256
         self._pos = np.empty((capacity, 3), dtype=np.float64)
         self._cost = np.empty(capacity, dtype=np.float64)
         self._info = np.empty(capacity, dtype=np.float64)
         self._open = np.zeros(capacity, dtype=bool)
+        # The blocks, one flat store: a vertex's parent (-1: the root), its block's offset in
+        # the store (-1: none) and window (iy0, iy1, ix0, ix1); see mission.tree_kernel.
+        self._parent = np.empty(capacity, dtype=np.int64)
+        self._block_at = np.empty(capacity, dtype=np.int64)
+        self._block_windows = np.empty((capacity, 4), dtype=np.int64)
+        self._store = np.empty(1 << 20, dtype=np.float64)  # 8 MB, mapped as it fills
+        self._stored = 0
         self._add(root, None)
 
     # --- Alg. 1 primitives -------------------------------------------------------------------
@@ -240,6 +247,10 @@ class RigTree:
         """
         n = len(self.vertices)
         r = self.config.prune_radius_m
+        if tree_kernel.dominated_kernel is not None:
+            return bool(tree_kernel.dominated_kernel(
+                self._pos, self._cost, self._info, n, position, r * r + _EPS, cost_s + _EPS,
+                information - _EPS))
         d2 = np.sum((self._pos[:n] - position) ** 2, axis=1)
         near = d2 <= r * r + _EPS
         better = (self._cost[:n] <= cost_s + _EPS) & (self._info[:n] >= information - _EPS)
@@ -295,12 +306,23 @@ class RigTree:
 
     def map_block(self, index: int, window: CellWindow) -> NDArray[np.float64]:
         """The log-odds of vertex ``index``'s predicted map inside ``window`` (a new array)."""
+        if tree_kernel.branch_block_kernel is not None:
+            out: NDArray[np.float64] = tree_kernel.branch_block_kernel(
+                self._root_log_odds, window.iy0, window.iy1, window.ix0, window.ix1, index,
+                self._parent, self._block_at, self._block_windows, self._store)
+            return out
+        return self._map_block_numpy(index, window)
+
+    def _map_block_numpy(self, index: int, window: CellWindow) -> NDArray[np.float64]:
+        """:meth:`map_block` without numba (and its reference): the same copies, sliced."""
         out = self._root_log_odds[window.slices()].copy()
         for v in self.branch(index):
-            stored = self._blocks[v.index]
-            if stored is None:
+            offset = int(self._block_at[v.index])
+            if offset < 0:
                 continue
-            w, values = stored
+            w = CellWindow(*self._block_windows[v.index].tolist())
+            size = (w.iy1 - w.iy0) * (w.ix1 - w.ix0)
+            values = self._store[offset : offset + size].reshape(w.iy1 - w.iy0, w.ix1 - w.ix0)
             iy0, iy1 = max(w.iy0, window.iy0), min(w.iy1, window.iy1)
             ix0, ix1 = max(w.ix0, window.ix0), min(w.ix1, window.ix1)
             if iy0 < iy1 and ix0 < ix1:
@@ -371,12 +393,25 @@ class RigTree:
             self._cost = np.resize(self._cost, grow)
             self._info = np.resize(self._info, grow)
             self._open = np.resize(self._open, grow)
+            self._parent = np.resize(self._parent, grow)
+            self._block_at = np.resize(self._block_at, grow)
+            self._block_windows = np.resize(self._block_windows, (grow, 4))
         self._pos[n] = vertex.position
         self._cost[n] = vertex.cost_s
         self._info[n] = vertex.information
         self._open[n] = not vertex.closed
+        self._parent[n] = -1 if vertex.parent is None else vertex.parent
+        self._block_at[n] = -1
+        if block is not None:  # closed vertices are never extended: no map kept
+            window, values = block
+            size = values.size
+            while self._stored + size > self._store.shape[0]:
+                self._store = np.resize(self._store, 2 * self._store.shape[0])
+            self._store[self._stored : self._stored + size] = values.reshape(-1)
+            self._block_at[n] = self._stored
+            self._block_windows[n] = (window.iy0, window.iy1, window.ix0, window.ix1)
+            self._stored += size
         self.vertices.append(vertex)
-        self._blocks.append(block)  # closed vertices are never extended: no map kept
 
 
 class RigTreePlanner:

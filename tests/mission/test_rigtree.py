@@ -8,6 +8,7 @@ import tomllib
 import numpy as np
 import pytest
 
+from mission import tree_kernel
 from mission.config import MissionConfig, mission_config_from_dict
 from mission.errors import ConfigError, PlanningError
 from mission.experiment import PlannerKind, make_planner, run_trial
@@ -110,6 +111,34 @@ def test_vertex_information_is_the_entropy_removed_along_its_branch() -> None:
         assert np.array_equal(tree.predicted_log_odds(index), work.log_odds)
         removed = wmap.entropy() - float(cell_entropy(work.log_odds).sum())
         assert tree.vertices[index].information == pytest.approx(removed, rel=1e-9, abs=1e-9)
+
+
+def test_the_compiled_queries_are_the_numpy_path_to_the_bit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """mission.tree_kernel's loops and the numpy path grow the same tree, vertex for vertex."""
+
+    def grown() -> RigTree:
+        p = planner(iterations=40)
+        p.plan(learnt_map(), State.at_rest(np.array([30.0, 20.0, 12.0])), 50.0, 300.0,
+               np.random.default_rng(11), 5.0)
+        assert p.last_tree is not None
+        return p.last_tree
+
+    compiled = grown()
+    with monkeypatch.context() as m:
+        m.setattr(tree_kernel, "branch_block_kernel", None)
+        m.setattr(tree_kernel, "dominated_kernel", None)
+        reference = grown()
+    assert tree_kernel.branch_block_kernel is not None, "numba is a dependency: compiled here"
+    assert len(compiled) == len(reference) > 40 and compiled.pruned == reference.pruned > 0
+    for a, b in zip(compiled.vertices, reference.vertices, strict=True):
+        assert (a.parent, a.cost_s, a.information, a.shot) == (b.parent, b.cost_s, b.information,
+                                                                b.shot)
+        assert np.array_equal(a.position, b.position)
+    deepest = max(range(len(compiled)), key=lambda i: len(compiled.branch(i)))
+    assert np.array_equal(compiled.predicted_log_odds(deepest),
+                          reference.predicted_log_odds(deepest))
 
 
 # --- modular pruning --------------------------------------------------------------------------

@@ -1,0 +1,102 @@
+"""RIG-tree's two per-extension queries as compiled loops (numba), for the tree's inner loop.
+
+An extension reads its parent's predicted map inside the new footprint (the root's map with the
+footprint blocks of the branch laid over it, root first) and asks whether an existing vertex
+prunes the new one. :class:`mission.rigtree.RigTree` keeps the blocks in one flat store
+(``block_at``: each vertex's offset, -1 for none; ``block_windows``: its ``(iy0, iy1, ix0, ix1)``;
+``parents``: -1 for the root), so both queries are plain loops over arrays here. They copy
+values and compare, with the arithmetic of the numpy path done in the same order, so the
+results are the same to the bit (``tests/mission/test_rigtree.py``).
+
+numba is optional: without it the kernels below are ``None`` and the tree takes its numpy path.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from numpy.typing import NDArray
+
+__all__ = ["branch_block_kernel", "branch_block_python", "dominated_kernel", "dominated_python"]
+
+
+def branch_block_python(
+    root_log_odds: NDArray[np.float64],
+    iy0: int,
+    iy1: int,
+    ix0: int,
+    ix1: int,
+    index: int,
+    parents: NDArray[np.int64],
+    block_at: NDArray[np.int64],
+    block_windows: NDArray[np.int64],
+    store: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Vertex ``index``'s predicted log-odds inside the window ``[iy0, iy1) x [ix0, ix1)``."""
+    out = root_log_odds[iy0:iy1, ix0:ix1].copy()
+    depth = 0
+    v = index
+    while v >= 0:
+        depth += 1
+        v = parents[v]
+    chain = np.empty(depth, dtype=np.int64)
+    v = index
+    for d in range(depth - 1, -1, -1):  # root first
+        chain[d] = v
+        v = parents[v]
+    for d in range(depth):
+        v = chain[d]
+        offset = block_at[v]
+        if offset < 0:
+            continue
+        wy0, wy1, wx0, wx1 = block_windows[v, 0], block_windows[v, 1], block_windows[v, 2], \
+            block_windows[v, 3]
+        width = wx1 - wx0
+        y0, y1 = max(wy0, iy0), min(wy1, iy1)
+        x0, x1 = max(wx0, ix0), min(wx1, ix1)
+        for y in range(y0, y1):
+            row = offset + (y - wy0) * width
+            for x in range(x0, x1):
+                out[y - iy0, x - ix0] = store[row + x - wx0]
+    return out
+
+
+def dominated_python(
+    positions: NDArray[np.float64],
+    costs: NDArray[np.float64],
+    information: NDArray[np.float64],
+    n: int,
+    x: NDArray[np.float64],
+    near_d2: float,
+    max_cost_s: float,
+    min_information: float,
+) -> bool:
+    """Whether one of the first ``n`` vertices lies within ``sqrt(near_d2)`` of ``x`` with a
+    cost of at most ``max_cost_s`` and information of at least ``min_information``."""
+    for i in range(n):
+        d0 = positions[i, 0] - x[0]
+        d1 = positions[i, 1] - x[1]
+        d2 = positions[i, 2] - x[2]
+        if (d0 * d0 + d1 * d1) + d2 * d2 <= near_d2 and costs[i] <= max_cost_s \
+                and information[i] >= min_information:
+            return True
+    return False
+
+
+def _compile(function: Callable[..., Any]) -> Callable[..., Any] | None:
+    try:
+        import numba
+    except ImportError:
+        return None
+    compiled: Callable[..., Any] = numba.njit(cache=True, nogil=True)(function)
+    return compiled
+
+
+#: The compiled kernels (the arguments of the functions above), or ``None`` without numba.
+branch_block_kernel = _compile(branch_block_python)
+dominated_kernel = _compile(dominated_python)
