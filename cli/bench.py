@@ -102,6 +102,20 @@ def _list() -> int:
     return 0
 
 
+def skipped_variants() -> list[str]:
+    """Notes on the variants a campaign without ``--planners`` leaves out, and why."""
+    installed = {v.name for v in available_variants()}
+    notes = []
+    for why, names in (
+        ("planner not installed", [n for n in VARIANTS if n not in installed]),
+        ("side comparisons, run only when named with --planners",
+         [n for n in VARIANTS if n in installed and not VARIANTS[n].default]),
+    ):
+        if names:
+            notes.append(f"note: skipping {', '.join(names)} ({why})")
+    return notes
+
+
 def run(args: argparse.Namespace) -> int:
     if args.list:
         return _list()
@@ -122,9 +136,8 @@ def run(args: argparse.Namespace) -> int:
     except (ConfigError, CampaignError) as exc:
         return _error(str(exc))
     if args.planners is None:
-        absent = [n for n in VARIANTS if n not in {v.name for v in spec.variants}]
-        if absent:
-            print(f"note: skipping {', '.join(absent)} (planner not installed)", file=sys.stderr)
+        for note in skipped_variants():
+            print(note, file=sys.stderr)
     backend: Backend
     if args.scheduler is not None:
         backend = DaskBackend(args.scheduler)

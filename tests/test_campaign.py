@@ -214,6 +214,14 @@ def test_bad_options_from_a_shell_exit_2_without_a_traceback(tmp_path: Path) -> 
     assert "no trial files under" in done.stderr
 
 
+def test_the_variants_left_out_by_default_are_named_with_the_reason() -> None:
+    from cli.bench import skipped_variants
+
+    notes = skipped_variants()
+    assert notes == ["note: skipping lawnmower-slow, rig-tree-20s (side comparisons, run only "
+                     "when named with --planners)"]
+
+
 def test_rig_tree_is_offered_only_once_its_planner_exists() -> None:
     if "rig-tree" in {k.value for k in PlannerKind}:
         assert [v.name for v in parse_variants("rig-tree")] == ["rig-tree"]
