@@ -49,6 +49,7 @@ from mission.objectives import (
 from mission.trajectory import (
     DynamicLimits,
     State,
+    Trajectories,
     Trajectory,
     TrajectoryConfig,
     plan_trajectories,
@@ -321,7 +322,7 @@ class InformativePlanner:
 
         base = Prediction(wmap, self.sensor)
 
-        def fitness(batch: NDArray[np.float64]) -> tuple[NDArray[np.float64], list[Trajectory]]:
+        def fitness(batch: NDArray[np.float64]) -> tuple[NDArray[np.float64], Trajectories]:
             return self._fitness(base, state, batch, gain, first_measurement_s, remaining_s)
 
         # With a deadline, what one evaluation takes: a generation is expected to take
@@ -444,7 +445,7 @@ class InformativePlanner:
         gain: Gain,
         first_measurement_s: float,
         remaining_s: float,
-    ) -> tuple[NDArray[np.float64], list[Trajectory]]:
+    ) -> tuple[NDArray[np.float64], Trajectories]:
         """Negative predicted gain per second of the trajectory through each vertex list of
         ``batch`` ``(P, k, 3)`` (Eq. 1), and the trajectories.
 
@@ -455,22 +456,21 @@ class InformativePlanner:
         """
         trajs = plan_trajectories(state, batch, self.limits, self.trajectory_config)
         period = self.sensor.period_s
+        durations = trajs.duration_s.tolist()
+        positions = trajs.positions(
+            [measurement_times(d, period, first_measurement_s, remaining_s) for d in durations])
         values = np.empty(len(trajs), dtype=np.float64)
-        expected = self.config.prediction is LabelPrediction.EXPECTED
-        for i, traj in enumerate(trajs):
-            times = measurement_times(traj.duration_s, period, first_measurement_s, remaining_s)
-            if expected:
-                total = base.expected_path_gain(traj.positions(times), gain)
-            else:
-                total = base.path_gain(traj.positions(times), gain)
-            values[i] = -total / max(traj.duration_s, period)
+        path_gain = (base.expected_path_gain if self.config.prediction is LabelPrediction.EXPECTED
+                     else base.path_gain)
+        for i, (duration, where) in enumerate(zip(durations, positions, strict=True)):
+            values[i] = -path_gain(where, gain) / max(duration, period)
         return values, trajs
 
     def _cma(
         self,
         points: NDArray[np.float64],
         movable: NDArray[np.bool_],
-        fitness: Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], list[Trajectory]]],
+        fitness: Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], Trajectories]],
         start_value: float,
         start_traj: Trajectory,
         rng: np.random.Generator,

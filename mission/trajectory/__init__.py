@@ -9,9 +9,11 @@ metres and seconds.
 Modules, one concept each (after ethz-asl mav_trajectory_generation): ``polynomial`` (basis,
 derivative factors, cost and mapping matrices), ``vertices`` (vertex constraints), ``solver``
 (the unconstrained QP), ``timing`` (time allocation, feasibility samples, stretching),
-``trajectory`` (the type and its sampling), ``plan`` (the entry points), ``config`` (settings).
+``trajectory`` (the type and its sampling), ``batch`` (many planned together), ``plan`` (the
+entry points), ``config`` (settings).
 """
 
+from mission.trajectory.batch import Trajectories
 from mission.trajectory.config import DynamicLimits, TrajectoryConfig
 from mission.trajectory.plan import hold_trajectory, plan_trajectories, plan_trajectory
 from mission.trajectory.trajectory import Trajectory
@@ -20,6 +22,7 @@ from mission.trajectory.vertices import State
 __all__ = [
     "DynamicLimits",
     "State",
+    "Trajectories",
     "Trajectory",
     "TrajectoryConfig",
     "hold_trajectory",

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mission.errors import ConfigError
+from mission.trajectory.batch import Trajectories
 from mission.trajectory.config import DynamicLimits, TrajectoryConfig
 from mission.trajectory.solver import (
     coefficients,
@@ -162,8 +163,9 @@ def plan_trajectories(
     waypoints: ArrayLike,
     limits: DynamicLimits = _DEFAULT_LIMITS,
     config: TrajectoryConfig = _DEFAULT_CONFIG,
-) -> list[Trajectory]:
-    """:func:`plan_trajectory` for each of ``P`` waypoint lists of one length, ``(P, k, 3)``.
+) -> Trajectories:
+    """:func:`plan_trajectory` for each of ``P`` waypoint lists of one length, ``(P, k, 3)``,
+    as one :class:`~mission.trajectory.batch.Trajectories` (each built when indexed).
 
     Starts without acceleration (no start transition), the planner's case, share one stacked
     solve, one batched sampling and, at rest, one vectorised stretch; each trajectory equals
@@ -180,7 +182,7 @@ def plan_trajectories(
     points = [as_waypoints(w) for w in batch]
     count, k = batch.shape[:2]
     if start_transition(start, limits.speed_m_s) is not None or k > 64:
-        return [plan_trajectory(start, w, limits, config) for w in points]
+        return Trajectories.of([plan_trajectory(start, w, limits, config) for w in points])
     n_coefficients = config.n_coefficients
     half = n_coefficients // 2
     K = config.samples_per_segment
@@ -200,24 +202,17 @@ def plan_trajectories(
     samples = np.matmul(sample_rows(n_coefficients, K), modes)  # (P, m, 2K, c)
     modes[:, :, 0, :3] += head_position
     if moving:
-        out = []
+        coefficients = np.empty((count, k, n_coefficients, 3), dtype=np.float64)
+        segment_times = np.empty((count, k), dtype=np.float64)
+        peaks = np.empty((2, count), dtype=np.float64)
         for p in range(count):
             data = SampledModes(samples[p], times[p], limits)
-            factor, max_speed, max_accel = scale_search(
+            factor, peaks[0, p], peaks[1, p] = scale_search(
                 data, limits, config.max_stretch_iterations, True
             )
-            out.append(
-                _trajectory(
-                    modes[p, :, :, :3] + factor * modes[p, :, :, 3:],
-                    times[p] * factor,
-                    vertices[p],
-                    config,
-                    limits,
-                    max_speed,
-                    max_accel,
-                )
-            )
-        return out
+            coefficients[p] = modes[p, :, :, :3] + factor * modes[p, :, :, 3:]
+            segment_times[p] = times[p] * factor
+        return _batch(coefficients, segment_times, vertices, config, limits, peaks[0], peaks[1])
     # At rest the peaks scale exactly as 1/f and 1/f² (see ``scale_search``).
     sq = np.einsum("pmkd,pmkd->pmk", samples, samples)
     t2 = times**2
@@ -229,38 +224,21 @@ def plan_trajectories(
     )
     speed = np.where(stretch == 1.0, speed, speed / stretch)
     accel = np.where(stretch == 1.0, accel, accel / (stretch * stretch))
-    coeffs = modes
-    return [
-        _trajectory(
-            coeffs[p],
-            times[p] * stretch[p],
-            vertices[p],
-            config,
-            limits,
-            float(speed[p]),
-            float(accel[p]),
-        )
-        for p in range(count)
-    ]
+    return _batch(modes, times * stretch[:, None], vertices, config, limits, speed, accel)
 
 
-def _trajectory(
-    coeffs: NDArray[np.float64],
+def _batch(
+    coefficients: NDArray[np.float64],
     times: NDArray[np.float64],
     vertices: NDArray[np.float64],
     config: TrajectoryConfig,
     limits: DynamicLimits,
-    max_speed: float,
-    max_accel: float,
-) -> Trajectory:
-    return Trajectory(
-        coefficients=np.array(coeffs),
-        segment_times_s=np.array(times),
-        vertices=np.array(vertices),
-        cost_derivative=config.derivative,
-        feasible=max_speed <= limits.speed_m_s and max_accel <= limits.accel_m_s2,
-        max_speed_m_s=max_speed,
-        max_accel_m_s2=max_accel,
+    max_speed: NDArray[np.float64],
+    max_accel: NDArray[np.float64],
+) -> Trajectories:
+    return Trajectories(
+        coefficients, times, vertices, config.derivative,
+        (max_speed <= limits.speed_m_s) & (max_accel <= limits.accel_m_s2), max_speed, max_accel,
     )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -129,10 +130,19 @@ def test_batched_trajectories_equal_one_by_one(start: State) -> None:
             for _ in range(12)
         ]
     )
-    for one, many in zip(
-        [plan_trajectory(start, w) for w in batch], plan_trajectories(start, batch), strict=True
-    ):
-        _same_trajectory(one, many)
+    many = plan_trajectories(start, batch)
+    for one, built in zip([plan_trajectory(start, w) for w in batch], many, strict=True):
+        _same_trajectory(one, built)
+    # Sampled together, each at its own camera times (some past its end, some none): what each
+    # built trajectory gives, to the bit, and its duration to the bit.
+    times = [np.arange(0.0, d + 3.0, 0.7 + 0.1 * i) for i, d in enumerate(many.duration_s)]
+    times[3] = np.empty(0)
+    for i, (where, built) in enumerate(zip(many.positions(times), many, strict=True)):
+        assert built.duration_s == many.duration_s[i]
+        assert np.array_equal(where, built.positions(times[i])), i
+    assert many[-1] is many[len(many) - 1] and len(many[2:5]) == 3
+    with pytest.raises(ConfigError, match="finite"):
+        many.positions([np.array([math.nan])] * len(many))
 
 
 def test_rest_end_state_is_snapped_to_exact_rest() -> None:
