@@ -179,10 +179,10 @@ def plan_trajectories(
         raise ConfigError(
             f"waypoints must be a (P, k, 3) stack of waypoint lists, got shape {batch.shape}"
         )
-    points = [as_waypoints(w) for w in batch]
+    as_waypoints(batch.reshape(-1, batch.shape[2]))  # every list checked at once
     count, k = batch.shape[:2]
     if start_transition(start, limits.speed_m_s) is not None or k > 64:
-        return Trajectories.of([plan_trajectory(start, w, limits, config) for w in points])
+        return Trajectories.of([plan_trajectory(start, w, limits, config) for w in batch])
     n_coefficients = config.n_coefficients
     half = n_coefficients // 2
     K = config.samples_per_segment

@@ -143,6 +143,12 @@ def test_batched_trajectories_equal_one_by_one(start: State) -> None:
     assert many[-1] is many[len(many) - 1] and len(many[2:5]) == 3
     with pytest.raises(ConfigError, match="finite"):
         many.positions([np.array([math.nan])] * len(many))
+    bad = batch.copy()
+    bad[5, 2, 1] = math.inf
+    for waypoints, message in ((bad, "finite"), (batch[:, :0], "at least one point"),
+                               (batch[:, :, :2], r"\(k, 3\)")):
+        with pytest.raises(ConfigError, match=message):
+            plan_trajectories(start, waypoints)
 
 
 def test_rest_end_state_is_snapped_to_exact_rest() -> None:
