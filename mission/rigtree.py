@@ -270,6 +270,7 @@ class RigTree:
             )
         p = self.vertices[parent]
         x_new = self.steer(p.position, target)
+        x_new.flags.writeable = False  # a vertex's place is fixed: its lazy edge reads it later
         if float(np.linalg.norm(x_new - p.position)) < 1e-6:
             self.extensions.append(Extension(parent, True, None))
             return None
@@ -306,6 +307,7 @@ class RigTree:
 
     def map_block(self, index: int, window: CellWindow) -> NDArray[np.float64]:
         """The log-odds of vertex ``index``'s predicted map inside ``window`` (a new array)."""
+        index = range(len(self.vertices))[index]  # negative from the end; IndexError past it
         if tree_kernel.branch_block_kernel is not None:
             out: NDArray[np.float64] = tree_kernel.branch_block_kernel(
                 self._root_log_odds, window.iy0, window.iy1, window.ix0, window.ix1, index,
@@ -405,8 +407,10 @@ class RigTree:
         if block is not None:  # closed vertices are never extended: no map kept
             window, values = block
             size = values.size
-            while self._stored + size > self._store.shape[0]:
-                self._store = np.resize(self._store, 2 * self._store.shape[0])
+            if self._stored + size > self._store.shape[0]:  # grow: copy only what is used
+                grown = np.empty(max(2 * self._store.shape[0], self._stored + size))
+                grown[: self._stored] = self._store[: self._stored]
+                self._store = grown
             self._store[self._stored : self._stored + size] = values.reshape(-1)
             self._block_at[n] = self._stored
             self._block_windows[n] = (window.iy0, window.iy1, window.ix0, window.ix1)
@@ -521,6 +525,7 @@ class RigTreePlanner:
         remaining = budget_s - elapsed_s
         work = Prediction(wmap, self.sensor)
         position = np.array(state.position, dtype=np.float64)
+        position.flags.writeable = False
         # The camera fires at the start if it is due: that measurement belongs to every branch.
         information, shot = 0.0, -1
         if first <= _EPS:
@@ -568,6 +573,7 @@ class RigTreePlanner:
         assert self.config.prior_scan_altitude_m is not None
         cx, cy = self.field.centre
         scan = np.array([cx, cy, self.config.prior_scan_altitude_m])
+        scan.flags.writeable = False
         edge: Trajectory | None = None
         arrival = 0.0
         if float(np.linalg.norm(scan - state.position)) >= 1e-6:
@@ -591,8 +597,8 @@ class RigTreePlanner:
         feasible, max_speed, max_accel = True, 0.0, 0.0
         t = 0.0
         for v in branch:
-            if v.edge is not None:
-                e = v.edge
+            e = v.edge  # built on each access: once here
+            if e is not None:
                 coefficients.append(np.asarray(e.coefficients))
                 times.append(np.asarray(e.segment_times_s))
                 vertices.append(np.asarray(e.vertices)[1:])

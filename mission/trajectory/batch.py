@@ -61,6 +61,8 @@ class Trajectories(Sequence[Trajectory]):
     def of(cls, trajectories: Sequence[Trajectory]) -> Trajectories:
         """Trajectories planned one by one, stacked (they share their segment count); indexing
         returns the very objects given."""
+        if not trajectories:
+            raise ConfigError("no trajectories to stack")
         first = trajectories[0]
         out = cls(
             np.stack([t.coefficients for t in trajectories]),
@@ -106,10 +108,11 @@ class Trajectories(Sequence[Trajectory]):
         duration), for every ``p``: ``[self[p].positions(times[p]) for p]``, in one pass."""
         if len(times) != len(self):
             raise ConfigError(f"times for {len(times)} trajectories, but there are {len(self)}")
+        if not len(self):
+            return []
         counts = np.array([len(t) for t in times], dtype=np.intp)
         owner = np.repeat(np.arange(len(self)), counts)
-        flat = (np.concatenate([np.asarray(t, dtype=np.float64).reshape(-1) for t in times])
-                if len(times) else np.empty(0))
+        flat = np.concatenate([np.asarray(t, dtype=np.float64).reshape(-1) for t in times])
         if not np.all(np.isfinite(flat)):
             raise ConfigError("trajectory sample times must be finite numbers of seconds")
         flat = np.minimum(np.maximum(flat, 0.0), self.duration_s[owner])

@@ -179,7 +179,7 @@ def plan_trajectories(
         raise ConfigError(
             f"waypoints must be a (P, k, 3) stack of waypoint lists, got shape {batch.shape}"
         )
-    as_waypoints(batch.reshape(-1, batch.shape[2]))  # every list checked at once
+    _check_batch(batch)
     count, k = batch.shape[:2]
     if start_transition(start, limits.speed_m_s) is not None or k > 64:
         return Trajectories.of([plan_trajectory(start, w, limits, config) for w in batch])
@@ -225,6 +225,21 @@ def plan_trajectories(
     speed = np.where(stretch == 1.0, speed, speed / stretch)
     accel = np.where(stretch == 1.0, accel, accel / (stretch * stretch))
     return _batch(modes, times * stretch[:, None], vertices, config, limits, speed, accel)
+
+
+def _check_batch(batch: NDArray[np.float64]) -> None:
+    """:func:`~mission.trajectory.vertices.as_waypoints`' checks for every list of a
+    ``(P, k, 3)`` stack at once, naming the list and rows at fault."""
+    if batch.shape[1] < 1 or batch.shape[2] != 3:
+        raise ConfigError(
+            f"waypoints must be a (P, k, 3) stack of waypoint lists of at least one point "
+            f"(x east, y north, z up in metres), got shape {batch.shape}"
+        )
+    bad = ~np.all(np.isfinite(batch), axis=2)
+    if bad.any():
+        first = int(np.flatnonzero(bad.any(axis=1))[0])
+        raise ConfigError(f"waypoints must be finite; list {first}, rows "
+                          f"{np.flatnonzero(bad[first]).tolist()} hold NaN or inf")
 
 
 def _batch(

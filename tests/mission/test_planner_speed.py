@@ -145,8 +145,10 @@ def test_batched_trajectories_equal_one_by_one(start: State) -> None:
         many.positions([np.array([math.nan])] * len(many))
     bad = batch.copy()
     bad[5, 2, 1] = math.inf
-    for waypoints, message in ((bad, "finite"), (batch[:, :0], "at least one point"),
-                               (batch[:, :, :2], r"\(k, 3\)")):
+    for waypoints, message in ((bad, r"finite; list 5, rows \[2\]"),
+                               (batch[:, :0], "at least one point"),
+                               (batch[:, :, :2], r"\(P, k, 3\)"),
+                               (batch[:, :, :0], r"\(P, k, 3\)")):
         with pytest.raises(ConfigError, match=message):
             plan_trajectories(start, waypoints)
 

@@ -139,6 +139,12 @@ def test_the_compiled_queries_are_the_numpy_path_to_the_bit(
     deepest = max(range(len(compiled)), key=lambda i: len(compiled.branch(i)))
     assert np.array_equal(compiled.predicted_log_odds(deepest),
                           reference.predicted_log_odds(deepest))
+    # Indices as a list takes them: from the end when negative, refused past it.
+    last = len(compiled) - 1
+    assert np.array_equal(compiled.predicted_log_odds(-1), compiled.predicted_log_odds(last))
+    with pytest.raises(IndexError):
+        compiled.predicted_log_odds(len(compiled))
+    assert not compiled.vertices[last].position.flags.writeable  # its lazy edge reads it later
 
 
 # --- modular pruning --------------------------------------------------------------------------
