@@ -203,6 +203,7 @@ class RigTree:
         self._block_windows = np.empty((capacity, 4), dtype=np.int64)
         self._store = np.empty(1 << 20, dtype=np.float64)  # 8 MB, mapped as it fills
         self._stored = 0
+        self._kernels = tree_kernel.kernels()
         self._add(root, None)
 
     # --- Alg. 1 primitives -------------------------------------------------------------------
@@ -247,8 +248,8 @@ class RigTree:
         """
         n = len(self.vertices)
         r = self.config.prune_radius_m
-        if tree_kernel.dominated_kernel is not None:
-            return bool(tree_kernel.dominated_kernel(
+        if self._kernels is not None:
+            return bool(self._kernels.dominated(
                 self._pos, self._cost, self._info, n, position, r * r + _EPS, cost_s + _EPS,
                 information - _EPS))
         d2 = np.sum((self._pos[:n] - position) ** 2, axis=1)
@@ -308,8 +309,8 @@ class RigTree:
     def map_block(self, index: int, window: CellWindow) -> NDArray[np.float64]:
         """The log-odds of vertex ``index``'s predicted map inside ``window`` (a new array)."""
         index = range(len(self.vertices))[index]  # negative from the end; IndexError past it
-        if tree_kernel.branch_block_kernel is not None:
-            out: NDArray[np.float64] = tree_kernel.branch_block_kernel(
+        if self._kernels is not None:
+            out: NDArray[np.float64] = self._kernels.branch_block(
                 self._root_log_odds, window.iy0, window.iy1, window.ix0, window.ix1, index,
                 self._parent, self._block_at, self._block_windows, self._store)
             return out

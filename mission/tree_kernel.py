@@ -8,12 +8,13 @@ prunes the new one. :class:`mission.rigtree.RigTree` keeps the blocks in one fla
 values and compare, with the arithmetic of the numpy path done in the same order, so the
 results are the same to the bit (``tests/mission/test_rigtree.py``).
 
-numba is optional: without it the kernels below are ``None`` and the tree takes its numpy path.
+numba is optional: without it :func:`kernels` is ``None`` and the tree takes its numpy path.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from functools import cache
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -22,7 +23,7 @@ if TYPE_CHECKING:
 
     from numpy.typing import NDArray
 
-__all__ = ["branch_block_kernel", "branch_block_python", "dominated_kernel", "dominated_python"]
+__all__ = ["Kernels", "branch_block_python", "dominated_python", "kernels"]
 
 
 def branch_block_python(
@@ -88,15 +89,20 @@ def dominated_python(
     return False
 
 
-def _compile(function: Callable[..., Any]) -> Callable[..., Any] | None:
+class Kernels(NamedTuple):
+    """The compiled functions (the arguments of the functions above)."""
+
+    branch_block: Callable[..., Any]
+    dominated: Callable[..., Any]
+
+
+@cache
+def kernels() -> Kernels | None:
+    """The compiled kernels, or ``None`` without numba. numba is imported on the first call, not
+    with this module: a command that never grows a tree does not pay for it."""
     try:
         import numba
     except ImportError:
         return None
-    compiled: Callable[..., Any] = numba.njit(cache=True, nogil=True)(function)
-    return compiled
-
-
-#: The compiled kernels (the arguments of the functions above), or ``None`` without numba.
-branch_block_kernel = _compile(branch_block_python)
-dominated_kernel = _compile(dominated_python)
+    jit = numba.njit(cache=True, nogil=True)
+    return Kernels(jit(branch_block_python), jit(dominated_python))

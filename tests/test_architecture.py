@@ -6,6 +6,8 @@
   module, so a new module is not silently open to it.
 - Each module in ``companion/`` and ``sitl/`` is one concern: a docstring first, and about 500
   lines at most.
+- The onboard app and the command line load the planner's numerical stack (numba, scipy, pycma)
+  only where they plan: its start-up does not wait for them.
 """
 
 from __future__ import annotations
@@ -104,3 +106,14 @@ def test_each_module_is_one_concern(package: str) -> None:
             undocumented.append(str(path.relative_to(ROOT)))
     assert not too_long, f"modules over {MAX_LINES} lines: {too_long}"
     assert not undocumented, f"modules without a docstring saying their concern: {undocumented}"
+
+
+@pytest.mark.parametrize("module", ["companion.app", "companion.service", "cli.main"])
+def test_the_app_starts_without_the_planners_numerical_stack(module: str) -> None:
+    code = (f"import sys, {module}\n"
+            "print(sorted(m for m in ('numba', 'scipy', 'cma') if m in sys.modules))\n")
+    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                            text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            check=False)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]", f"{module} imports {result.stdout.strip()}"

@@ -127,10 +127,9 @@ def test_the_compiled_queries_are_the_numpy_path_to_the_bit(
 
     compiled = grown()
     with monkeypatch.context() as m:
-        m.setattr(tree_kernel, "branch_block_kernel", None)
-        m.setattr(tree_kernel, "dominated_kernel", None)
+        m.setattr(tree_kernel, "kernels", lambda: None)
         reference = grown()
-    assert tree_kernel.branch_block_kernel is not None, "numba is a dependency: compiled here"
+    assert tree_kernel.kernels() is not None, "numba is a dependency: compiled here"
     assert len(compiled) == len(reference) > 40 and compiled.pruned == reference.pruned > 0
     for a, b in zip(compiled.vertices, reference.vertices, strict=True):
         assert (a.parent, a.cost_s, a.information, a.shot) == (b.parent, b.cost_s, b.information,
