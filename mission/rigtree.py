@@ -452,6 +452,7 @@ class RigTreePlanner:
         self._lower = np.array([0.0, 0.0, lat.min_altitude_m])
         self._upper = np.array([field.width_m, field.height_m, lat.max_altitude_m])
         self.last_tree: RigTree | None = None
+        tree_kernel.warm_up()  # as the informative planner does: the first replan does not wait
 
     def plan(
         self,

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
 
     from numpy.typing import NDArray
 
-__all__ = ["Kernels", "branch_block_python", "dominated_python", "kernels"]
+__all__ = ["Kernels", "branch_block_python", "dominated_python", "kernels", "warm_up"]
 
 
 def branch_block_python(
@@ -106,3 +106,17 @@ def kernels() -> Kernels | None:
         return None
     jit = numba.njit(cache=True, nogil=True)
     return Kernels(jit(branch_block_python), jit(dominated_python))
+
+
+def warm_up() -> None:
+    """Build the kernels now (from numba's cache when it has them) rather than in the first
+    replan, with the argument types the tree passes (a vertex's position is read-only)."""
+    compiled = kernels()
+    if compiled is None:
+        return
+    none = np.full(1, -1, dtype=np.int64)
+    compiled.branch_block(np.zeros((1, 1)), 0, 1, 0, 1, 0, none, none.copy(),
+                          np.zeros((1, 4), dtype=np.int64), np.zeros(1))
+    position = np.zeros(3)
+    position.flags.writeable = False
+    compiled.dominated(np.zeros((1, 3)), np.zeros(1), np.zeros(1), 0, position, 0.0, 0.0, 0.0)

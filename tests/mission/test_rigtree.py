@@ -146,6 +146,19 @@ def test_the_compiled_queries_are_the_numpy_path_to_the_bit(
     assert not compiled.vertices[last].position.flags.writeable  # its lazy edge reads it later
 
 
+def test_the_planner_builds_the_kernels_for_the_types_its_trees_pass() -> None:
+    """Built with the planner (as the informative planner's are), so the first replan of a
+    flight does not compile: growing a tree adds no signature to what the warm-up made."""
+    p = planner(iterations=30)
+    compiled = tree_kernel.kernels()
+    assert compiled is not None
+    built = {name: len(f.signatures) for name, f in compiled._asdict().items()}
+    assert all(n >= 1 for n in built.values())
+    p.plan(learnt_map(), State.at_rest(np.array([30.0, 20.0, 12.0])), 50.0, 300.0,
+           np.random.default_rng(2), 5.0)
+    assert {name: len(f.signatures) for name, f in compiled._asdict().items()} == built
+
+
 # --- modular pruning --------------------------------------------------------------------------
 
 
